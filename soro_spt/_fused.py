@@ -115,6 +115,12 @@ def Ad_inv(R, p, V):
     return cat(mtv(R, w), mtv(R, V[..., 3:, :] - cross(p, w)))
 
 
+def Ad(R, p, V):
+    """``Ad_g V`` for ``g = (R, p)``: a twist given in frame ``g`` expressed in the parent frame."""
+    w = mv(R, V[..., :3, :])
+    return cat(w, mv(R, V[..., 3:, :]) + cross(p, w))
+
+
 def Ad_inv_T(R, p, F):
     """``Ad_g^{-T} F``: a wrench given in frame ``g`` expressed in the parent frame."""
     Rf = mv(R, F[..., 3:, :])

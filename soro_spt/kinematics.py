@@ -238,25 +238,27 @@ class Chain(eqx.Module):
 
 
 def chain(local: LocalKinematics) -> Chain:
-    """Outward pass over the pieces: ``G_n = G_{n-1} exp(l_n hat xi_n)`` and, with rates,
-    ``eta_{n+1} = Ad^{-1} eta_n + u``, ``etad_{n+1} = Ad^{-1} etad_n + [Ad^{-1} eta_n, u] + ud``."""
+    r"""Outward pass over the pieces: ``G_n = G_{n-1} exp(l_n hat xi_n)`` (a ``lax.scan``
+    of the poses only) and, with rates, the base frames' twists and bias accelerations
+    from cumulative sums of spatial increments: ``V_{n+1} = V_n + Z_n``,
+    ``A_{n+1} = A_n + ad_{V_n} Z_n + Ad_{G_n} ud_n(l_n)``, ``Z_n = Ad_{G_n} u_n(l_n)``;
+    ``eta_b = Ad^{-1}_{G_{n-1}} V_n``, ``etad_b = Ad^{-1}_{G_{n-1}} A_n``."""
     end = lambda a: None if a is None else a[..., -1:]  # noqa: E731
     Re, pe, ue, ude = map(end, (local.R, local.p, local.u, local.ud))
     dt = Re.dtype
-    rates = ue is not None
 
     def step(carry, inp):
-        RG, pG, eta, etad = carry
-        Re, pe, ue, ude = inp
-        nxt = (f.mm(RG, Re), pG + f.mv(RG, pe))
-        if rates:
-            y = f.Ad_inv(Re, pe, eta)
-            nxt = nxt + (y + ue, f.Ad_inv(Re, pe, etad) + f.ad(y, ue) + ude)
-        else:
-            nxt = nxt + (eta, etad)
-        return nxt, carry
+        RG, pG = carry
+        Re, pe = inp
+        return (f.mm(RG, Re), pG + f.mv(RG, pe)), carry
 
-    z = jnp.zeros((6, 1), dt) if rates else None
-    init = (f.eye3(dt), jnp.zeros((3, 1), dt), z, z)
-    (RGt, pGt, _, _), (RG, pG, eta, etad) = jax.lax.scan(step, init, (Re, pe, ue, ude))
-    return Chain(RG=RG, pG=pG, eta_b=eta, etad_b=etad, tip=(RGt, pGt))
+    init = (f.eye3(dt), jnp.zeros((3, 1), dt))
+    (RGt, pGt), (RG, pG) = jax.lax.scan(step, init, (Re, pe))
+    if ue is None:
+        return Chain(RG=RG, pG=pG, eta_b=None, etad_b=None, tip=(RGt, pGt))
+    RE, pE = f.mm(RG, Re), pG + f.mv(RG, pe)  # G_n, the end frame of piece n
+    Z = f.Ad(RE, pE, ue)
+    V = jnp.cumsum(Z, 0) - Z
+    dZ = f.ad(V, Z) + f.Ad(RE, pE, ude)
+    A = jnp.cumsum(dZ, 0) - dZ
+    return Chain(RG=RG, pG=pG, eta_b=f.Ad_inv(RG, pG, V), etad_b=f.Ad_inv(RG, pG, A), tip=(RGt, pGt))
