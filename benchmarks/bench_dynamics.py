@@ -1,7 +1,7 @@
 """Cost of the PCS forward dynamics (issue 2), and the same for soromox when it is installed.
 
     python -m benchmarks.bench_dynamics [--quick] [--json PATH] [--points K]
-                                        [--soromox-python PATH]
+                                        [--soromox-python PATH] [--sequential]
 
 For N = 1, 2, 4, 6, 8, 10 pieces of the paper arm (``paper_arm(N)``: gravity,
 buoyancy, drag, tip load; ``K`` Gauss points per piece, the Arm default unless
@@ -20,7 +20,11 @@ soromox (PyPI, tud-phi) is timed on the same rollout with its spatial PCS model
 (same N, same number of Gauss points; its model has no drag, buoyancy or tip
 load), in its own interpreter when it is not importable here (``--soromox-python``,
 default ``/tmp/soromox-venv/bin/python`` if present; see docs/performance.md).
-Timings on a shared machine are noisy: compare numbers from one run.
+``--sequential`` sets ``NPROC=1`` before JAX starts (for this process and the
+soromox runner): XLA:CPU's intra-op pool then has one thread and runs every
+kernel on the calling thread, which for one small trajectory is faster than
+handing kernels between threads (docs/performance.md). Timings on a shared
+machine are noisy: compare numbers from one run.
 """
 
 from __future__ import annotations
@@ -139,11 +143,18 @@ def main(argv=None):
     default_py = "/tmp/soromox-venv/bin/python"
     ap.add_argument("--soromox-python", default=default_py if os.path.exists(default_py) else None,
                     help="interpreter that has soromox installed")
+    ap.add_argument("--sequential", action="store_true",
+                    help="NPROC=1: XLA:CPU runs kernels on the calling thread (both libraries)")
     a = ap.parse_args(argv)
+    if a.sequential:
+        from jax._src import xla_bridge
+        if xla_bridge.backends_are_initialized():
+            raise RuntimeError("--sequential must take effect before JAX's CPU backend starts")
+        os.environ["NPROC"] = "1"  # read by XLA when it sizes the CPU thread pool
     pieces = (1, 6) if a.quick else PIECES
     note = (f"{datetime.date.today()} | {platform.processor() or platform.machine()}, "
             f"{os.cpu_count()} cores | jax {jax.__version__} ({jax.devices()[0].platform}) | "
-            f"x64 | K = {a.points} Gauss points per piece")
+            f"x64 | K = {a.points} Gauss points per piece | NPROC={os.environ.get('NPROC', 'unset')}")
     print(note)
     ours = [measure(n, a.points, a.quick) for n in pieces]
     peer = soromox_results(pieces, a.points, a.quick, a.soromox_python)
