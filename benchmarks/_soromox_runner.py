@@ -25,7 +25,7 @@ from soromox.systems.pcs.structures import PCSStructure  # noqa: E402
 
 def robot(n, points):
     links = [LinkSpec.circular(length=2.0 / n, radius=0.1, density=2000.0,
-                               reference_strain=[0.0, 0.0, 0.0, 1.0, 0.0, 0.0],
+                               rest_strain=[0.0, 0.0, 0.0, 1.0, 0.0, 0.0],
                                young_modulus=110e3, poisson_ratio=0.45,
                                material_damping_coefficient=3e3) for _ in range(n)]
     return soromox.PCS.from_links(links, structure=PCSStructure(num_gauss_points=points),

@@ -86,7 +86,7 @@ def rk4_rollout(arm, steps):
 
 def measure(n, points, quick):
     arm = ss.paper_arm(n, quadrature_points=points)
-    q0 = ss.reference_strain(arm)
+    q0 = ss.rest_strain(arm)
     qd0 = jnp.zeros_like(q0)
     fd = jax.jit(ss.forward_dynamics)
 

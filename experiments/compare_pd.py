@@ -233,7 +233,7 @@ def main(argv=None):
                 title=f"{pieces} pieces ({fast} fast / {slow} slow)"))
         print("figures:", ", ".join(figures))
     payload = dict(rows=rows, total_wall_time=total, command=command, figures=figures,
-                   gains=dict(kp=KP, kd=KD), reference_strain=STRAIN, arm="paper",
+                   gains=dict(kp=KP, kd=KD), rest_strain=STRAIN, arm="paper",
                    devices=[str(d) for d in jax.devices()], cpus=os.cpu_count())
     _common.write_json(a.json, payload)
     md = a.markdown or (os.path.splitext(a.json)[0] + ".md" if a.json else

@@ -12,7 +12,7 @@ Prints and (with ``--json``) saves:
    equilibrium with random rates.
 2. **The paper's discretisation claim.** Trapezoid rules with 13 and 41 points
    per piece (the paper's SPT and PD grids) against converged Gauss-Legendre,
-   with the independent oracle of :mod:`experiments.oracle`.
+   with the independent oracle of :mod:`soro_spt.reference.lagrangian`.
 3. **Small-load cantilever.** ``dcm``-preset material, gravity off, total
    length 2 m in N = 1, 2, 4, 8, 16 equal pieces, tip load 1 mN along base +y:
    static tip deflection against Timoshenko ``F L^3/(3 E J) + F L/(G A)``,
@@ -46,26 +46,10 @@ import numpy as np  # noqa: E402
 
 import soro_spt as ss  # noqa: E402
 
-from . import oracle  # noqa: E402
+from soro_spt.reference import lagrangian as oracle  # noqa: E402
+from soro_spt.reference.cases import bent_state, cantilever_arm, pcs_prediction, timoshenko  # noqa: E402,F401
 
 REFERENCE_POINTS = 16
-
-
-def bent_state(arm: ss.Arm, bend: float, seed: int = 0):
-    """A bent, sheared, moving state: every piece turns by ``bend`` rad about a random axis.
-
-    Strain ``k = bend u / l`` (``|u| = 1`` random), ``e = [1, 0, 0] + U(-0.1, 0.1)^3``,
-    ``qd ~ N(0, 0.5^2)`` (rad/(m s) and 1/s).
-    """
-    rng = np.random.default_rng(seed)
-    N = arm.num_pieces
-    u = rng.normal(size=(N, 3))
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    k = bend * u / np.asarray(arm.lengths)[:, None]
-    e = np.array([1.0, 0.0, 0.0]) + rng.uniform(-0.1, 0.1, size=(N, 3))
-    q = np.concatenate([k, e], 1).reshape(-1)
-    qd = 0.5 * rng.normal(size=6 * N)
-    return jnp.asarray(q), jnp.asarray(qd)
 
 
 def _relative(a, ref):
@@ -131,7 +115,7 @@ def paper_claim(num_pieces=3, bend=1.0, seed=0):
 @eqx.filter_jit
 def _newton(arm, q, iterations):
     qd = jnp.zeros(arm.dof)
-    f = lambda q: ss.nonlinear_forces(arm, q, qd)  # noqa: E731
+    f = lambda q: ss.noncontrol_forces(arm, q, qd)  # noqa: E731
     step = lambda i, q: q - jnp.linalg.solve(jax.jacfwd(f)(q), f(q))  # noqa: E731
     q = jax.lax.fori_loop(0, iterations, step, q)
     return q, jnp.max(jnp.abs(f(q)))
@@ -146,7 +130,7 @@ def static_equilibrium(arm, q0=None, iterations=8, load_steps=1):
 
     **Returns:** ``(q, residual)`` with ``residual = max |s(q, 0)|`` (N or N m).
     """
-    q = ss.reference_strain(arm) if q0 is None else q0
+    q = ss.rest_strain(arm) if q0 is None else q0
     for lam in np.arange(1, load_steps + 1) / load_steps:
         loaded = eqx.tree_at(lambda a: (a.gravity, a.tip_force), arm,
                              (lam * arm.gravity, lam * arm.tip_force))
@@ -157,27 +141,6 @@ def static_equilibrium(arm, q0=None, iterations=8, load_steps=1):
 def paper_equilibrium(num_pieces=6):
     """Static equilibrium of the ``paper`` arm (gravity + buoyancy + 10 N tip load)."""
     return static_equilibrium(ss.paper_arm(num_pieces), iterations=15, load_steps=20)
-
-
-def cantilever_arm(num_pieces, length=2.0, force=1e-3):
-    """``dcm`` material, gravity off, ``length`` split into equal pieces, tip load ``force`` along +y."""
-    return ss.dcm_arm(num_pieces, piece_length=length / num_pieces, tip_force=(0.0, force, 0.0))
-
-
-def timoshenko(arm):
-    """Linear Timoshenko tip deflection ``F L^3/(3 E J) + F L/(G A)`` (no shear correction)."""
-    F, L = float(arm.tip_force[1]), float(arm.length)
-    EJ = float(arm.young * arm.second_moment)
-    GA = float(arm.shear_modulus * arm.area)
-    return F * L**3 / (3 * EJ) + F * L / GA
-
-
-def pcs_prediction(arm):
-    """Linear PCS deflection: midpoint-rule bending ``F/(EJ) (L^3/3 - L^3/(12 N^2))`` + exact shear."""
-    F, L, N = float(arm.tip_force[1]), float(arm.length), arm.num_pieces
-    EJ = float(arm.young * arm.second_moment)
-    GA = float(arm.shear_modulus * arm.area)
-    return F / EJ * (L**3 / 3 - L**3 / (12 * N**2)) + F * L / GA
 
 
 def cantilever_table(pieces=(1, 2, 4, 8, 16), length=2.0, force=1e-3):

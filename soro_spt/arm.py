@@ -175,6 +175,13 @@ class Arm(eqx.Module):
         return (self.lengths[:, None] * self.viscous_diag[None, :]).reshape(-1)
 
     @property
+    def drag_coefficients(self) -> jax.Array:
+        """Drag per unit length, body frame: ``f = -|v| c * v``, ``c = rho_f/2 [Ct pi d, Cd d, Cd d]``."""
+        d = 2 * self.radius
+        return 0.5 * self.fluid_density * jnp.stack(
+            [self.drag_tangent * jnp.pi * d, self.drag_normal * d, self.drag_normal * d])
+
+    @property
     def gravity_base(self) -> jax.Array:
         """Gravity in the base frame, ``base_rotation^T g``."""
         return self.base_rotation.T @ self.gravity
@@ -189,7 +196,7 @@ class Arm(eqx.Module):
         return 6 * self.num_pieces
 
 
-def reference_strain(arm: Arm) -> jax.Array:
+def rest_strain(arm: Arm) -> jax.Array:
     """``q* = [0, 0, 0, 1, 0, 0]`` per piece: straight, unstretched. Shape (6N,)."""
     return jnp.tile(jnp.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0]), arm.num_pieces)
 

@@ -39,8 +39,8 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
-from .arm import Arm, _array, _concrete, reference_strain
-from .dynamics import nonlinear_forces
+from .arm import Arm, _array, _concrete, rest_strain
+from .dynamics import noncontrol_forces
 from .partition import Partition, blocks, merge, perturbation_ratio, split
 
 __all__ = [
@@ -316,7 +316,7 @@ class SPTController(eqx.Module):
 
 def gravity_and_tip(arm: Arm, q):
     """``Q_g(q) + Q_tip(q) = s(q, 0) + K (q - q*)`` (gravity, buoyancy and tip load)."""
-    return nonlinear_forces(arm, q, jnp.zeros_like(q)) + arm.stiffness * (q - reference_strain(arm))
+    return noncontrol_forces(arm, q, jnp.zeros_like(q)) + arm.stiffness * (q - rest_strain(arm))
 
 
 class PDController(eqx.Module):
@@ -342,7 +342,7 @@ class PDController(eqx.Module):
         e, e_dot, _ = _errors(q, qd, ref)
         q_d = ref[0]
         return (-_apply(self.kp, e) - _apply(self.kd, e_dot)
-                + arm.stiffness * (q_d - reference_strain(arm)) - gravity_and_tip(arm, q))
+                + arm.stiffness * (q_d - rest_strain(arm)) - gravity_and_tip(arm, q))
 
     def lyapunov(self, arm: Arm, M, q, qd, ref):
         """``V = 1/2 e_dot^T M e_dot + 1/2 e^T (Kp + K) e``."""

@@ -5,7 +5,7 @@ r"""PCS Cosserat dynamics (MODEL.md):
 Two implementations that must agree (the tests check it):
 
 - the *fast path* (:func:`forward_dynamics`, :func:`mass_matrix`,
-  :func:`nonlinear_forces`, :func:`mass_and_forces`), O(N K + N^2) and never
+  :func:`noncontrol_forces`, :func:`mass_and_forces`), O(N K + N^2) and never
   forming ``C1``, ``C2``, ``D``:
 
   * kinematics in the body frame of each point, from closed-form 3x3 blocks
@@ -25,8 +25,8 @@ Two implementations that must agree (the tests check it):
     ``M_jj = S_j^T Ic_j S_j + sum_x w b^T Ma b``. The per-point sums are formed
     in the piece's own frame and moved to the base frame once per piece.
 
-- the *matrix form* (:func:`dynamics_terms`): MODEL.md's integrals with full
-  body Jacobians, O(N^3 K); returns ``M, C1, C2, D, K, Y, Q_g, Q_tip, s``.
+- the *matrix form* (:func:`soro_spt.reference.matrix_form.dynamics_terms`): the
+  integrals with full body Jacobians, O(N^3 K), kept apart as the reference.
 """
 
 from __future__ import annotations
@@ -37,24 +37,10 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
-from . import _fused as f
-from . import lie
-from .arm import Arm, reference_strain
-from .kinematics import check_strain, chain, local_kinematics, piece_frames, point_kinematics, spatial_jacobian
+from . import pointwise as pw
+from .arm import Arm, rest_strain
+from .kinematics import check_strain, chain, local_kinematics
 from .quadrature import gauss_legendre
-
-
-def _safe_norm(v):
-    n2 = jnp.sum(v * v, -1)
-    pos = n2 > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, n2, 1.0)), 0.0)
-
-
-def _drag_coefficients(arm: Arm):
-    """Per unit length, body frame: ``f = -|v| c * v``, ``c = rho_f/2 [Ct pi d, Cd d, Cd d]``."""
-    d = 2 * arm.radius
-    return 0.5 * arm.fluid_density * jnp.stack(
-        [arm.drag_tangent * jnp.pi * d, arm.drag_normal * d, arm.drag_normal * d])
 
 
 def _weights(arm: Arm):
@@ -65,43 +51,43 @@ def _weights(arm: Arm):
 def _point_wrenches(arm: Arm, local, frames):
     """Weighted body wrench at every point, ``w (f_ext - Ma etad + ad_eta^T Ma eta)``, (N, 6, K)."""
     R, p, u, ud = (a[..., :-1] for a in (local.R, local.p, local.u, local.ud))
-    y = f.Ad_inv(R, p, frames.eta_b)
+    y = pw.twist_to_child(R, p, frames.eta_b)
     eta = y + u
-    etad = f.Ad_inv(R, p, frames.etad_b) + f.ad(y, u) + ud
-    gravity = f.mtv(R, f.mtv(frames.RG, (arm.net_weight_density * arm.gravity_base)[:, None]))
+    etad = pw.twist_to_child(R, p, frames.etad_b) + pw.bracket(y, u) + ud
+    gravity = pw.matvec_t(R, pw.matvec_t(frames.RG, (arm.net_weight_density * arm.gravity_base)[:, None]))
     v = eta[..., 3:, :]
-    n2 = f.dot(v, v)
+    n2 = pw.dot(v, v)
     pos = n2 > 0
     speed = jnp.where(pos, jnp.sqrt(jnp.where(pos, n2, 1.0)), 0.0)
-    drag = -f.vc(speed) * _drag_coefficients(arm)[:, None] * v
+    drag = -pw.vector_factor(speed) * arm.drag_coefficients[:, None] * v
     Ma = arm.inertia_diag[:, None]
-    inertial = Ma * etad - f.coad_t(eta, Ma * eta)
-    external = f.cat(jnp.zeros_like(gravity), gravity + drag)
-    return f.vc(_weights(arm)) * (external - inertial)
+    inertial = Ma * etad - pw.ad_transpose(eta, Ma * eta)
+    external = pw.vstack(jnp.zeros_like(gravity), gravity + drag)
+    return pw.vector_factor(_weights(arm)) * (external - inertial)
 
 
 def _generalised_forces(arm: Arm, local, frames, W):
     """``sum_x b^T W`` + ``S_n^T`` (wrenches of all later pieces + tip load), (N, 6)."""
     Xb, Yb = local.Xb[..., :-1], local.Yb[..., :-1]
-    own = f.cat(f.mtv(Xb, W[..., :3, :]) + f.mtv(Yb, W[..., 3:, :]), f.mtv(Xb, W[..., 3:, :])).sum(-1)
+    own = pw.vstack(pw.matvec_t(Xb, W[..., :3, :]) + pw.matvec_t(Yb, W[..., 3:, :]), pw.matvec_t(Xb, W[..., 3:, :])).sum(-1)
     # Each piece's wrench in the base frame: Ad^{-T}_{G_{n-1}} sum_x Ad^{-T}_{g(x)} W(x).
-    Wp = f.Ad_inv_T(local.R[..., :-1], local.p[..., :-1], W).sum(-1, keepdims=True)
-    Fs = f.Ad_inv_T(frames.RG, frames.pG, Wp)
+    Wp = pw.wrench_to_parent(local.R[..., :-1], local.p[..., :-1], W).sum(-1, keepdims=True)
+    Fs = pw.wrench_to_parent(frames.RG, frames.pG, Wp)
     RGt, pGt = frames.tip
     f_tip = arm.tip_force[:, None]
-    tip = f.cat(f.cross(pGt, f_tip), f_tip)
+    tip = pw.vstack(pw.cross(pGt, f_tip), f_tip)
     after = jnp.cumsum(Fs[::-1], 0)[::-1] - Fs + tip  # wrench of pieces > n, base frame
     Sa, Sc = _distal_blocks(local, frames)
-    projected = f.cat(f.mtv(Sa, after[..., :3, :]) + f.mtv(Sc, after[..., 3:, :]),
-                      f.mtv(Sa, after[..., 3:, :]))
+    projected = pw.vstack(pw.matvec_t(Sa, after[..., :3, :]) + pw.matvec_t(Sc, after[..., 3:, :]),
+                      pw.matvec_t(Sa, after[..., 3:, :]))
     return own + projected[..., 0]
 
 
 def _distal_blocks(local, frames):
     """``S_n = Ad_{G_{n-1}} T_n(l_n) = [[Sa, 0], [Sc, Sa]]``, each (N, 3, 3, 1)."""
     Xe, Ye = local.Xb[..., -1:], local.Yb[..., -1:]
-    Sa = f.mm(frames.RG, f.tr(Xe))
-    Sc = f.mm(f.skew(frames.pG), Sa) + f.mm(frames.RG, f.tr(Ye))
+    Sa = pw.matmul(frames.RG, pw.transpose(Xe))
+    Sc = pw.matmul(pw.skew(frames.pG), Sa) + pw.matmul(frames.RG, pw.transpose(Ye))
     return Sa, Sc
 
 
@@ -118,46 +104,46 @@ def _piece_inertias(arm: Arm, local):
     i1, i2, m1, m2 = Ma[0], Ma[1], Ma[3], Ma[4]
     di, dm = i1 - i2, m1 - m2
     w = _weights(arm)
-    eye = f.eye3(R.dtype)
-    total = lambda a: (f.sc(w) * a).sum(-1, keepdims=True)  # noqa: E731
-    totalv = lambda a: (f.vc(w) * a).sum(-1, keepdims=True)  # noqa: E731
+    eye = pw.eye3(R.dtype)
+    total = lambda a: (pw.matrix_factor(w) * a).sum(-1, keepdims=True)  # noqa: E731
+    totalv = lambda a: (pw.vector_factor(w) * a).sum(-1, keepdims=True)  # noqa: E731
     r = R[..., :, 0, :]
-    pr = f.cross(p, r)
+    pr = pw.cross(p, r)
     W = w.sum(-1, keepdims=True)
-    rr, pp, qq, qr = total(f.outer(r, r)), total(f.outer(p, p)), total(f.outer(pr, pr)), total(f.outer(pr, r))
-    p1, p2 = totalv(p), (w * f.dot(p, p)).sum(-1, keepdims=True)
-    A22 = f.sc(m2 * W) * eye + dm * rr
-    A12 = m2 * f.skew(p1) + dm * qr
-    A11 = f.sc(i2 * W + m2 * p2) * eye + di * rr - m2 * pp + dm * qq
-    inertia = f.blocks(A11, A12, f.tr(A12), A22)
+    rr, pp, qq, qr = total(pw.outer(r, r)), total(pw.outer(p, p)), total(pw.outer(pr, pr)), total(pw.outer(pr, r))
+    p1, p2 = totalv(p), (w * pw.dot(p, p)).sum(-1, keepdims=True)
+    A22 = pw.matrix_factor(m2 * W) * eye + dm * rr
+    A12 = m2 * pw.skew(p1) + dm * qr
+    A11 = pw.matrix_factor(i2 * W + m2 * p2) * eye + di * rr - m2 * pp + dm * qq
+    inertia = pw.block_matrix(A11, A12, pw.transpose(A12), A22)
     x1, y1 = X[..., 0, :, :], Y[..., 0, :, :]
-    RX, RY = f.mm(R, X), f.mm(R, Y)
-    RmX, RmY = m2 * RX + dm * f.outer(r, x1), m2 * RY + dm * f.outer(r, y1)
-    ph = f.skew(p)
-    coupling = f.blocks(total(i2 * RX + di * f.outer(r, x1) + f.mm(ph, RmY)), total(f.mm(ph, RmX)),
+    RX, RY = pw.matmul(R, X), pw.matmul(R, Y)
+    RmX, RmY = m2 * RX + dm * pw.outer(r, x1), m2 * RY + dm * pw.outer(r, y1)
+    ph = pw.skew(p)
+    coupling = pw.block_matrix(total(i2 * RX + di * pw.outer(r, x1) + pw.matmul(ph, RmY)), total(pw.matmul(ph, RmX)),
                         total(RmY), total(RmX))
-    XX, YY, YX = total(f.mm(f.tr(X), X)), total(f.mm(f.tr(Y), Y)), total(f.mm(f.tr(Y), X))
-    xx, yy, yx = total(f.outer(x1, x1)), total(f.outer(y1, y1)), total(f.outer(y1, x1))
+    XX, YY, YX = total(pw.matmul(pw.transpose(X), X)), total(pw.matmul(pw.transpose(Y), Y)), total(pw.matmul(pw.transpose(Y), X))
+    xx, yy, yx = total(pw.outer(x1, x1)), total(pw.outer(y1, y1)), total(pw.outer(y1, x1))
     D12 = m2 * YX + dm * yx
-    own = f.blocks(i2 * XX + di * xx + m2 * YY + dm * yy, D12, f.tr(D12), m2 * XX + dm * xx)
+    own = pw.block_matrix(i2 * XX + di * xx + m2 * YY + dm * yy, D12, pw.transpose(D12), m2 * XX + dm * xx)
     return inertia, coupling, own
 
 
 def _mass(arm: Arm, local, frames):
     N = arm.num_pieces
     inertia, coupling, own = _piece_inertias(arm, local)
-    RG, pGh = frames.RG, f.skew(frames.pG)
+    RG, pGh = frames.RG, pw.skew(frames.pG)
     # Is = Z I Z^T and Z C with Z = Ad^{-T}_G = [[RG, pG^ RG], [0, RG]].
-    rot = lambda X: f.mm(f.mm(RG, X), f.tr(RG))  # noqa: E731
+    rot = lambda X: pw.matmul(pw.matmul(RG, X), pw.transpose(RG))  # noqa: E731
     A, B, C = rot(inertia[:, :3, :3]), rot(inertia[:, :3, 3:]), rot(inertia[:, 3:, 3:])
-    BpC = B + f.mm(pGh, C)
-    Is = f.blocks(A + f.mm(pGh, f.tr(B)) - f.mm(BpC, pGh), BpC, f.tr(BpC), C)
-    Z = f.blocks(RG, f.mm(pGh, RG), jnp.zeros_like(RG), RG)
-    ZC = f.mm(Z, coupling)
+    BpC = B + pw.matmul(pGh, C)
+    Is = pw.block_matrix(A + pw.matmul(pGh, pw.transpose(B)) - pw.matmul(BpC, pGh), BpC, pw.transpose(BpC), C)
+    Z = pw.block_matrix(RG, pw.matmul(pGh, RG), jnp.zeros_like(RG), RG)
+    ZC = pw.matmul(Z, coupling)
     Sa, Sc = _distal_blocks(local, frames)
-    S = f.blocks(Sa, jnp.zeros_like(Sa), Sc, Sa)
+    S = pw.block_matrix(Sa, jnp.zeros_like(Sa), Sc, Sa)
     Ic = jnp.cumsum(Is[::-1], 0)[::-1] - Is  # inertia of pieces > n, base frame
-    P = f.mm(Ic, S) + ZC
+    P = pw.matmul(Ic, S) + ZC
     flat = lambda a: a[..., 0].transpose(1, 0, 2).reshape(6, 6 * N)  # noqa: E731
     # One GEMM: S_i^T P_j and S_i^T ZC_j for all pairs; M_nn = S_n^T P_n - S_n^T ZC_n + own_n.
     X = flat(S).T @ jnp.concatenate([flat(P), flat(ZC)], 1)
@@ -171,7 +157,7 @@ def _mass(arm: Arm, local, frames):
 
 def _forces(arm: Arm, q, qd, local, frames):
     Q = _generalised_forces(arm, local, frames, _point_wrenches(arm, local, frames))
-    return Q.reshape(-1) - arm.stiffness * (q - reference_strain(arm)) - arm.damping * qd
+    return Q.reshape(-1) - arm.stiffness * (q - rest_strain(arm)) - arm.damping * qd
 
 
 def mass_matrix(arm: Arm, q) -> jax.Array:
@@ -187,7 +173,7 @@ def _mass_and_forces(arm: Arm, q, qd):
     return _mass(arm, local, frames), _forces(arm, q, qd, local, frames)
 
 
-def nonlinear_forces(arm: Arm, q, qd) -> jax.Array:
+def noncontrol_forces(arm: Arm, q, qd) -> jax.Array:
     r"""All non-control generalised forces ``s(q, qd)`` (6N,):
     ``-(C1 + C2 + D) qd - K (q - q*) - Y qd + Q_g + Q_tip`` (fast path)."""
     q, qd = check_strain(arm, q), check_strain(arm, qd, "qd")
@@ -215,72 +201,17 @@ def forward_dynamics(arm: Arm, q, qd, u=None) -> jax.Array:
     return solve_mass(M, s)
 
 
-class DynamicsTerms(eqx.Module):
-    """The terms of ``M qdd + (C1 + C2 + D) qd = -K (q - q*) - Y qd + Q_g + Q_tip + u``.
-
-    ``M, C1, C2, D, K, Y``: (6N, 6N); ``gravity`` (``Q_g``), ``tip`` (``Q_tip``) and
-    ``s`` (all non-control forces): (6N,).
-    """
-
-    M: jax.Array
-    C1: jax.Array
-    C2: jax.Array
-    D: jax.Array
-    K: jax.Array
-    Y: jax.Array
-    gravity: jax.Array
-    tip: jax.Array
-    s: jax.Array
-
-
-def _body_jacobians(arm: Arm, q):
-    frames = piece_frames(arm, q)
-    points = point_kinematics(arm, q, frames)
-    J = lie.Ad_inv(points.g) @ spatial_jacobian(arm, frames, points)
-    return J, (frames, points)
-
-
-def dynamics_terms(arm: Arm, q, qd) -> DynamicsTerms:
-    """Matrix form of the dynamics (MODEL.md integrals, body Jacobians). O(N^3 K)."""
-    q, qd = check_strain(arm, q), check_strain(arm, qd, "qd")
-    J, Jd, (frames, points) = jax.jvp(
-        lambda q: _body_jacobians(arm, q), (q,), (qd,), has_aux=True)
-    w = points.w[:, None, None]
-    Ma = arm.inertia_diag
-    eta = jnp.einsum("pij,j->pi", J, qd)
-    JT = jnp.swapaxes(J, -1, -2)
-    M = jnp.sum(w * JT @ (Ma[:, None] * J), 0)
-    # C1 = int J^T (coad_eta Ma + Ma ad_eta) J. The Ma ad_eta term vanishes on qd
-    # (ad_eta eta = 0), so C1 qd is MODEL.md's int J^T coad_eta Ma eta; it makes
-    # coad_eta Ma + Ma ad_eta skew, hence Mdot - 2 (C1 + C2) skew (docs/model.md).
-    C1 = jnp.sum(w * JT @ (lie.coad(eta) @ (Ma[:, None] * J)
-                           + Ma[:, None] * (lie.ad(eta) @ J)), 0)
-    C2 = jnp.sum(w * JT @ (Ma[:, None] * Jd), 0)
-    cd = _safe_norm(eta[:, 3:])[:, None] * _drag_coefficients(arm)
-    drag = jnp.concatenate([jnp.zeros_like(cd), cd], -1)
-    D = jnp.sum(w * JT @ (drag[:, :, None] * J), 0)
-    R = points.g[:, :3, :3]
-    grav_body = arm.net_weight_density * jnp.einsum("pji,j->pi", R, arm.gravity_base)
-    gravity = jnp.sum(points.w[:, None] * jnp.einsum(
-        "pji,pj->pi", J[:, 3:, :], grav_body), 0)
-    J_tip = lie.Ad_inv(frames.tip) @ jnp.swapaxes(frames.S, 0, 1).reshape(6, arm.dof)
-    tip = J_tip[3:].T @ (frames.tip[:3, :3].T @ arm.tip_force)
-    K = jnp.diag(arm.stiffness)
-    Y = jnp.diag(arm.damping)
-    s = -(C1 + C2 + D) @ qd - K @ (q - reference_strain(arm)) - Y @ qd + gravity + tip
-    return DynamicsTerms(M=M, C1=C1, C2=C2, D=D, K=K, Y=Y, gravity=gravity, tip=tip, s=s)
-
-
 def potential_energy(arm: Arm, q) -> jax.Array:
     """Elastic + gravity/buoyancy + tip-load potential energy (J)."""
     q = check_strain(arm, q)
-    frames = piece_frames(arm, q)
-    points = point_kinematics(arm, q, frames)
-    dq = q - reference_strain(arm)
+    local = local_kinematics(arm, q)
+    frames = chain(local)
+    dq = q - rest_strain(arm)
     elastic = 0.5 * jnp.sum(arm.stiffness * dq * dq)
-    p = points.g[:, :3, 3]
-    gravity = -arm.net_weight_density * jnp.sum(points.w * (p @ arm.gravity_base))
-    tip = -arm.tip_force @ frames.tip[:3, 3]
+    # Gauss-point positions in the base frame, (N, 3, K).
+    p = frames.pG + pw.matvec(frames.RG, local.p[..., :-1])
+    gravity = -arm.net_weight_density * jnp.sum(_weights(arm) * pw.dot(p, arm.gravity_base[:, None]))
+    tip = -arm.tip_force @ frames.tip[1][:, 0]
     return elastic + gravity + tip
 
 

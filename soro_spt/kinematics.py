@@ -10,14 +10,14 @@ makes the dynamics cheap: the spatial twist of a point of piece ``n`` is
     S_j = Ad_{G_{j-1}} T_{xi_j}(l_j),   B_n(x) = Ad_{G_{n-1}} T_{xi_n}(x),
 
 so the columns of every piece before ``n`` are constant along piece ``n``.
-The body twist of MODEL.md is ``eta = Ad_{g(X)}^{-1} V``.
+The body twist is ``eta = Ad_{g(X)}^{-1} V``.
 
-Two implementations: the matrix-valued functions (:func:`piece_frames`,
-:func:`point_kinematics`, :func:`spatial_jacobian`), used by the oracle
-``dynamics_terms`` and by tests; and the fast path (:func:`local_kinematics`,
-:func:`chain`) used by ``dynamics``, which works in the body frame of each
-point with the closed-form 3x3 blocks of ``lie.exp_tangent_blocks`` and the
-component-major layout of ``_fused`` (docs/performance.md).
+This module is the fast path (:func:`local_kinematics`, :func:`chain`), which works
+in the body frame of each point with the closed-form 3x3 blocks of
+``lie.exp_tangent_blocks`` in the layout of :mod:`soro_spt.pointwise`
+(docs/performance.md), and what is built on it (:func:`tip_pose`, :func:`backbone`).
+The matrix-valued kinematics (full spatial Jacobians) is the reference
+implementation in :mod:`soro_spt.reference.matrix_form`.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _fused as f
+from . import pointwise as pw
 from . import lie
 from .arm import Arm
 from .quadrature import gauss_legendre
@@ -43,101 +43,6 @@ def check_strain(arm: Arm, q, name: str = "q") -> jax.Array:
     if not jnp.issubdtype(q.dtype, jnp.floating):
         q = q.astype(jnp.result_type(float))
     return q
-
-
-class PieceFrames(eqx.Module):
-    """Per-piece quantities. ``base``: ``G_{n-1}`` (N, 4, 4); ``S``: (N, 6, 6); ``tip``: (4, 4)."""
-
-    base: jax.Array
-    S: jax.Array
-    tip: jax.Array
-
-
-class PointKinematics(eqx.Module):
-    """Per quadrature point (``P = N K`` points, piece-major).
-
-    ``g`` (P, 4, 4) pose, ``B`` (P, 6, 6) own-piece spatial Jacobian block,
-    ``w`` (P,) weight (m). Point ``p`` lies on piece ``piece_index(arm)[p]``.
-    """
-
-    g: jax.Array
-    B: jax.Array
-    w: jax.Array
-
-
-def piece_frames(arm: Arm, q) -> PieceFrames:
-    """Base pose ``G_{n-1}`` and distal Jacobian block ``S_n`` of every piece."""
-    xi = q.reshape(arm.num_pieces, 6)
-    g_end, T_end = jax.vmap(lie.exp_tangent)(xi, arm.lengths)
-    prefix = jax.lax.associative_scan(lie.mm, g_end)  # G_1 ... G_N
-    eye = jnp.eye(4, dtype=prefix.dtype)[None]
-    base = jnp.concatenate([eye, prefix[:-1]], 0)
-    S = lie.mm(lie.Ad(base), T_end)
-    return PieceFrames(base=base, S=S, tip=prefix[-1])
-
-
-def piece_index(arm: Arm) -> np.ndarray:
-    """Static piece index of each quadrature point, (N K,)."""
-    return np.repeat(np.arange(arm.num_pieces), arm.quadrature_points)
-
-
-def _nodes(arm: Arm):
-    s, w = gauss_legendre(arm.quadrature_points)
-    piece = piece_index(arm)
-    frac_s = np.tile(s, arm.num_pieces)
-    frac_w = np.tile(w, arm.num_pieces)
-    lengths = arm.lengths[piece]
-    return piece, frac_s * lengths, frac_w * lengths
-
-
-def point_kinematics(arm: Arm, q, frames: PieceFrames | None = None) -> PointKinematics:
-    """Poses and own-piece Jacobian blocks at the Gauss-Legendre points."""
-    frames = piece_frames(arm, q) if frames is None else frames
-    piece, x, w = _nodes(arm)
-    xi = q.reshape(arm.num_pieces, 6)[piece]
-    g_loc, T_loc = jax.vmap(lie.exp_tangent)(xi, x)
-    G = frames.base[piece]
-    return PointKinematics(g=lie.mm(G, g_loc), B=lie.mm(lie.Ad(G), T_loc), w=w)
-
-
-def spatial_twists(arm: Arm, frames: PieceFrames, points: PointKinematics, qd) -> jax.Array:
-    """Spatial twists ``V = J_s qd`` at the points, (P, 6)."""
-    xid = qd.reshape(arm.num_pieces, 6)
-    increments = lie.mv(frames.S, xid)
-    before = jnp.cumsum(increments, 0) - increments  # sum_{j<n} S_j xid_j
-    piece = piece_index(arm)
-    return before[piece] + lie.mv(points.B, xid[piece])
-
-
-def spatial_jacobian(arm: Arm, frames: PieceFrames, points: PointKinematics) -> jax.Array:
-    """Full spatial Jacobians at the points, (P, 6, 6N). For oracles and ``dynamics_terms``."""
-    n = np.arange(arm.num_pieces)
-    piece = piece_index(arm)
-    earlier = (n[None, :] < piece[:, None])[:, None, :, None]
-    own = (n[None, :] == piece[:, None])[:, None, :, None]
-    S = jnp.swapaxes(frames.S, 0, 1)[None]  # (1, 6, N, 6)
-    B = points.B[:, :, None, :]
-    J = jnp.where(earlier, S, 0.0) + jnp.where(own, B, 0.0)
-    return J.reshape(J.shape[0], 6, arm.dof)
-
-
-def tip_pose(arm: Arm, q) -> jax.Array:
-    """Pose of the tip frame ``g(L)`` in the base frame, (4, 4)."""
-    q = check_strain(arm, q)
-    return piece_frames(arm, q).tip
-
-
-def backbone(arm: Arm, q, points_per_piece: int = 10) -> jax.Array:
-    """Backbone positions in the base frame, (N * points_per_piece + 1, 3), base first."""
-    q = check_strain(arm, q)
-    if int(points_per_piece) != points_per_piece or points_per_piece < 1:
-        raise ValueError(f"points_per_piece must be an integer >= 1, got {points_per_piece!r}")
-    frames = piece_frames(arm, q)
-    piece = np.repeat(np.arange(arm.num_pieces), points_per_piece)
-    frac = np.tile(np.arange(1, points_per_piece + 1) / points_per_piece, arm.num_pieces)
-    xi = q.reshape(arm.num_pieces, 6)[piece]
-    g = frames.base[piece] @ jax.vmap(lie.exp)(xi, frac * arm.lengths[piece])
-    return jnp.concatenate([jnp.zeros((1, 3), g.dtype), g[:, :3, 3]], 0)
 
 
 # ---------------------------------------------------------------------------
@@ -168,16 +73,16 @@ def _piece_points(xi, x, coefficients):
     """Closed-form pose and body Jacobian blocks at abscissae ``x`` (P,) of one piece."""
     (a, b, c, c2, c3) = coefficients
     K, E = x * xi[:3, None], x * xi[3:, None]
-    u, s = f.dot(K, K), f.dot(K, E)
-    eye = f.eye3(K.dtype)
-    KK = f.outer(K, K)
-    Kh, Eh = f.skew(K), f.skew(E)
-    R = f.sc(1 - b * u) * eye + f.sc(a) * Kh + f.sc(b) * KK
-    p = f.vc(a) * E + f.vc(b) * f.cross(K, E) + f.vc(c * s) * K
+    u, s = pw.dot(K, K), pw.dot(K, E)
+    eye = pw.eye3(K.dtype)
+    KK = pw.outer(K, K)
+    Kh, Eh = pw.skew(K), pw.skew(E)
+    R = pw.matrix_factor(1 - b * u) * eye + pw.matrix_factor(a) * Kh + pw.matrix_factor(b) * KK
+    p = pw.vector_factor(a) * E + pw.vector_factor(b) * pw.cross(K, E) + pw.vector_factor(c * s) * K
     # b(x) = x [[Jl^T, 0], [Q^T, Jl^T]] (lie.exp_tangent_blocks)
-    Xb = f.sc(x) * (f.sc(a) * eye - f.sc(b) * Kh + f.sc(c) * KK)
-    Yb = f.sc(x) * (f.sc(c) * (f.outer(E, K) + f.outer(K, E)) + f.sc(2 * s * (c3 * u - c)) * eye
-                    - f.sc(2 * c3 * s) * KK - f.sc(b) * Eh - f.sc((2 * c2 - c) * s) * Kh)
+    Xb = pw.matrix_factor(x) * (pw.matrix_factor(a) * eye - pw.matrix_factor(b) * Kh + pw.matrix_factor(c) * KK)
+    Yb = pw.matrix_factor(x) * (pw.matrix_factor(c) * (pw.outer(E, K) + pw.outer(K, E)) + pw.matrix_factor(2 * s * (c3 * u - c)) * eye
+                    - pw.matrix_factor(2 * c3 * s) * KK - pw.matrix_factor(b) * Eh - pw.matrix_factor((2 * c2 - c) * s) * Kh)
     return R, p, Xb, Yb
 
 
@@ -187,13 +92,13 @@ def _own_twist(xi, coefficients, x, xid):
     K, E = x * xi[:3, None], x * xi[3:, None]
     w = jnp.broadcast_to(xid[:3, None], K.shape)
     v = jnp.broadcast_to(xid[3:, None], K.shape)
-    u, s = f.dot(K, K), f.dot(K, E)
-    Kw = f.dot(K, w)
-    Jrw = f.vc(a) * w - f.vc(b) * f.cross(K, w) + f.vc(c * Kw) * K
-    Jrv = f.vc(a) * v - f.vc(b) * f.cross(K, v) + f.vc(c * f.dot(K, v)) * K
-    Qw = (f.vc(c) * (E * f.vc(Kw) + K * f.vc(f.dot(E, w))) + f.vc(2 * s * (c3 * u - c)) * w
-          - f.vc(2 * c3 * s * Kw) * K - f.vc(b) * f.cross(E, w) - f.vc((2 * c2 - c) * s) * f.cross(K, w))
-    return f.cat(f.vc(x) * Jrw, f.vc(x) * (Qw + Jrv))
+    u, s = pw.dot(K, K), pw.dot(K, E)
+    Kw = pw.dot(K, w)
+    Jrw = pw.vector_factor(a) * w - pw.vector_factor(b) * pw.cross(K, w) + pw.vector_factor(c * Kw) * K
+    Jrv = pw.vector_factor(a) * v - pw.vector_factor(b) * pw.cross(K, v) + pw.vector_factor(c * pw.dot(K, v)) * K
+    Qw = (pw.vector_factor(c) * (E * pw.vector_factor(Kw) + K * pw.vector_factor(pw.dot(E, w))) + pw.vector_factor(2 * s * (c3 * u - c)) * w
+          - pw.vector_factor(2 * c3 * s * Kw) * K - pw.vector_factor(b) * pw.cross(E, w) - pw.vector_factor((2 * c2 - c) * s) * pw.cross(K, w))
+    return pw.vstack(pw.vector_factor(x) * Jrw, pw.vector_factor(x) * (Qw + Jrv))
 
 
 def local_kinematics(arm: Arm, q, qd=None) -> LocalKinematics:
@@ -250,15 +155,36 @@ def chain(local: LocalKinematics) -> Chain:
     def step(carry, inp):
         RG, pG = carry
         Re, pe = inp
-        return (f.mm(RG, Re), pG + f.mv(RG, pe)), carry
+        return (pw.matmul(RG, Re), pG + pw.matvec(RG, pe)), carry
 
-    init = (f.eye3(dt), jnp.zeros((3, 1), dt))
+    init = (pw.eye3(dt), jnp.zeros((3, 1), dt))
     (RGt, pGt), (RG, pG) = jax.lax.scan(step, init, (Re, pe))
     if ue is None:
         return Chain(RG=RG, pG=pG, eta_b=None, etad_b=None, tip=(RGt, pGt))
-    RE, pE = f.mm(RG, Re), pG + f.mv(RG, pe)  # G_n, the end frame of piece n
-    Z = f.Ad(RE, pE, ue)
+    RE, pE = pw.matmul(RG, Re), pG + pw.matvec(RG, pe)  # G_n, the end frame of piece n
+    Z = pw.twist_to_parent(RE, pE, ue)
     V = jnp.cumsum(Z, 0) - Z
-    dZ = f.ad(V, Z) + f.Ad(RE, pE, ude)
+    dZ = pw.bracket(V, Z) + pw.twist_to_parent(RE, pE, ude)
     A = jnp.cumsum(dZ, 0) - dZ
-    return Chain(RG=RG, pG=pG, eta_b=f.Ad_inv(RG, pG, V), etad_b=f.Ad_inv(RG, pG, A), tip=(RGt, pGt))
+    return Chain(RG=RG, pG=pG, eta_b=pw.twist_to_child(RG, pG, V), etad_b=pw.twist_to_child(RG, pG, A), tip=(RGt, pGt))
+
+
+def tip_pose(arm: Arm, q) -> jax.Array:
+    """Pose of the tip frame ``g(L)`` in the base frame, (4, 4)."""
+    q = check_strain(arm, q)
+    R, p = chain(local_kinematics(arm, q)).tip
+    return lie.pose(R[..., 0], p[..., 0])
+
+
+def backbone(arm: Arm, q, points_per_piece: int = 10) -> jax.Array:
+    """Backbone positions in the base frame, (N * points_per_piece + 1, 3), base first."""
+    q = check_strain(arm, q)
+    if int(points_per_piece) != points_per_piece or points_per_piece < 1:
+        raise ValueError(f"points_per_piece must be an integer >= 1, got {points_per_piece!r}")
+    frames = chain(local_kinematics(arm, q))
+    base = lie.pose(frames.RG[..., 0], frames.pG[..., 0])  # G_{n-1}, (N, 4, 4)
+    piece = np.repeat(np.arange(arm.num_pieces), points_per_piece)
+    frac = np.tile(np.arange(1, points_per_piece + 1) / points_per_piece, arm.num_pieces)
+    xi = q.reshape(arm.num_pieces, 6)[piece]
+    g = base[piece] @ jax.vmap(lie.exp)(xi, frac * arm.lengths[piece])
+    return jnp.concatenate([jnp.zeros((1, 3), g.dtype), g[:, :3, 3]], 0)

@@ -74,7 +74,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .arm import Arm, reference_strain
+from .arm import Arm, rest_strain
 from .control import PDController, SPTController, check_reference
 from .dynamics import mass_and_forces, mass_matrix, solve_mass
 from .partition import blocks, merge, split
@@ -188,7 +188,7 @@ def _solver_settings(rtol, atol, max_steps):
 
 
 def _initial_state(arm, q0, qd0):
-    q0 = reference_strain(arm) if q0 is None else jnp.asarray(q0, jnp.result_type(float))
+    q0 = rest_strain(arm) if q0 is None else jnp.asarray(q0, jnp.result_type(float))
     qd0 = jnp.zeros(arm.dof, q0.dtype) if qd0 is None else jnp.asarray(qd0, q0.dtype)
     for name, x in (("q0", q0), ("qd0", qd0)):
         if x.shape != (arm.dof,):

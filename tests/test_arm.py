@@ -60,7 +60,7 @@ def test_bad_state_shapes_raise_naming_the_argument():
     # so these run under jit: tracing is cheap, eager evaluation is not).
     jit = eqx.filter_jit
     arm = ss.paper_arm(2)
-    good = ss.reference_strain(arm)
+    good = ss.rest_strain(arm)
     with pytest.raises(ValueError, match=r"q must have shape \(12,\).*got shape \(6,\)"):
         jit(ss.tip_pose)(arm, good[:6])
     with pytest.raises(ValueError, match=r"q must have shape \(12,\).*got shape \(2, 6\)"):
@@ -70,7 +70,7 @@ def test_bad_state_shapes_raise_naming_the_argument():
     with pytest.raises(ValueError, match=r"qd must have shape \(12,\)"):
         jit(ss.forward_dynamics)(arm, good, jnp.zeros(18))
     with pytest.raises(ValueError, match=r"qd must have shape \(12,\)"):
-        jit(ss.nonlinear_forces)(arm, good, jnp.zeros(13))
+        jit(ss.noncontrol_forces)(arm, good, jnp.zeros(13))
     with pytest.raises(ValueError, match=r"u must have shape \(12,\)"):
         jit(ss.forward_dynamics)(arm, good, jnp.zeros(12), jnp.zeros(6))
     with pytest.raises(ValueError, match=r"qd must have shape"):
@@ -97,7 +97,7 @@ def test_paper_and_dcm_presets():
     np.testing.assert_array_equal(dcm.gravity, [0.0, 0.0, 0.0])
     # World -x gravity is base +y through R_r: the same direction as the tip load.
     np.testing.assert_allclose(paper.gravity_base, [0.0, 9.81, 0.0], rtol=0, atol=1e-15)
-    np.testing.assert_array_equal(ss.reference_strain(paper), np.tile([0, 0, 0, 1.0, 0, 0], 6))
+    np.testing.assert_array_equal(ss.rest_strain(paper), np.tile([0, 0, 0, 1.0, 0, 0], 6))
 
 
 def test_section_and_material_formulas():
@@ -129,5 +129,5 @@ def test_variable_piece_lengths():
     np.testing.assert_allclose(arm.lengths, [0.5, 0.7, 0.8])
     np.testing.assert_allclose(arm.stiffness.reshape(3, 6)[:, 1], arm.young * arm.second_moment
                                * jnp.array([0.5, 0.7, 0.8]), rtol=1e-15)
-    tip = eqx.filter_jit(ss.tip_pose)(arm, ss.reference_strain(arm))
+    tip = eqx.filter_jit(ss.tip_pose)(arm, ss.rest_strain(arm))
     np.testing.assert_allclose(tip[:3, 3], [2.0, 0.0, 0.0], rtol=0, atol=1e-15)

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import pytest
 
 import soro_spt as ss
-from experiments.validate_model import cantilever_arm, pcs_prediction, timoshenko
+from soro_spt.reference.cases import cantilever_arm, pcs_prediction, timoshenko
 
 
 @eqx.filter_jit
@@ -32,10 +32,10 @@ def _tip_deflection(arm):
 
     def step(i, carry):
         q, _ = carry
-        s = ss.nonlinear_forces(arm, q, z)
+        s = ss.noncontrol_forces(arm, q, z)
         return q + s / arm.stiffness, jnp.max(jnp.abs(s))
 
-    q, residual = jax.lax.fori_loop(0, 6, step, (ss.reference_strain(arm), jnp.asarray(1.0)))
+    q, residual = jax.lax.fori_loop(0, 6, step, (ss.rest_strain(arm), jnp.asarray(1.0)))
     return ss.tip_pose(arm, q)[1, 3], residual
 
 

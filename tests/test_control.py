@@ -22,6 +22,7 @@ from soro_spt.control import (
     gravity_and_tip,
 )
 from soro_spt.dynamics import solve_mass
+from soro_spt.reference import dynamics_terms
 from soro_spt.partition import Partition, blocks, merge, split
 
 KEY = jax.random.PRNGKey(3)
@@ -34,7 +35,7 @@ def _spd(key, d, scale=1.0):
 
 def _state(arm, key, size=0.2):
     k1, k2 = jax.random.split(key)
-    q = S.reference_strain(arm) + size * jax.random.normal(k1, (arm.dof,))
+    q = S.rest_strain(arm) + size * jax.random.normal(k1, (arm.dof,))
     return q, size * jax.random.normal(k2, (arm.dof,))
 
 
@@ -204,7 +205,7 @@ def test_pd_target_is_an_equilibrium_and_V_dissipates():
         qdd = S.forward_dynamics(arm, q, qd, pd.control(arm, q, qd, r))
         _, V_dot = jax.jvp(lambda q, qd: pd.lyapunov(arm, S.mass_matrix(arm, q), q, qd, r),
                            (q, qd), (qd, qdd))
-        D = S.dynamics_terms(arm, q, qd).D
+        D = dynamics_terms(arm, q, qd).D
         return at_target, V_dot, -(qd @ (arm.damping * qd) + qd @ (pd.kd @ qd) + qd @ D @ qd)
 
     at_target, V_dot, want = run(pd, q, qd)
@@ -218,7 +219,7 @@ def test_gravity_and_tip_matches_matrix_form():
 
     @jax.jit
     def run(q):
-        terms = S.dynamics_terms(arm, q, jnp.zeros(18))
+        terms = dynamics_terms(arm, q, jnp.zeros(18))
         return gravity_and_tip(arm, q), terms.gravity + terms.tip
 
     got, want = run(q)

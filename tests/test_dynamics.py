@@ -1,6 +1,6 @@
 """Dynamics against an independent Lagrangian derivation and closed forms.
 
-The oracle (experiments/oracle.py) shares nothing with soro_spt but the
+The oracle (soro_spt/reference/lagrangian.py) shares nothing with soro_spt but the
 parameter fields: poses are products of matrix exponentials at the Gauss
 points, body twists are ``vee(g^{-1} dg/dt)`` with ``dg/dt`` a jvp of the pose,
 ``T = 1/2 sum w eta^T Ma eta``, and forces are gradients of MODEL.md's
@@ -20,7 +20,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import soro_spt as ss
-from experiments import oracle
+from soro_spt.reference import lagrangian as oracle
+from soro_spt.reference import dynamics_terms
 
 # Three unequal pieces (non-adjacent coupling), every force on: gravity + buoyancy
 # along a direction with all three base components, tangential drag, added mass, tip
@@ -48,10 +49,10 @@ def random_state(arm, seed, bend):
 
 @eqx.filter_jit
 def _code(arm, q, qd):
-    terms = ss.dynamics_terms(arm, q, qd)
+    terms = dynamics_terms(arm, q, qd)
     _, Mdot = jax.jvp(lambda q: ss.mass_matrix(arm, q), (q,), (qd,))
-    return dict(M=ss.mass_matrix(arm, q), s=ss.nonlinear_forces(arm, q, qd), terms=terms,
-                Mdot=Mdot, s_static=ss.nonlinear_forces(arm, q, jnp.zeros_like(qd)),
+    return dict(M=ss.mass_matrix(arm, q), s=ss.noncontrol_forces(arm, q, qd), terms=terms,
+                Mdot=Mdot, s_static=ss.noncontrol_forces(arm, q, jnp.zeros_like(qd)),
                 T=ss.kinetic_energy(arm, q, qd), V=ss.potential_energy(arm, q),
                 gradV=jax.grad(ss.potential_energy, argnums=1)(arm, q))
 
@@ -128,7 +129,7 @@ def test_conservative_forces_are_minus_gradients_of_potentials(state):
     t = code["terms"]
     close(t.gravity, -orc["dV_g"], 1e-12)
     close(t.tip, -orc["dV_tip"], 1e-12)
-    close(-t.K @ (q - ss.reference_strain(ARM)), -orc["dV_el"], 1e-13)
+    close(-t.K @ (q - ss.rest_strain(ARM)), -orc["dV_el"], 1e-13)
     total = orc["dV_el"] + orc["dV_g"] + orc["dV_tip"]
     close(code["s_static"], -total, 1e-12)
     close(code["gradV"], total, 1e-12)
@@ -154,7 +155,7 @@ def test_drag_is_quadratic_in_linear_velocity_only():
     q, qd = random_state(ARM, 7, 0.3)
     f = lambda v: -_code(ARM, q, v)["terms"].D @ v  # noqa: E731
     close(f(-2.0 * qd), -4.0 * f(qd), 1e-12)
-    straight = ss.reference_strain(ARM)
+    straight = ss.rest_strain(ARM)
     twist_only = jnp.zeros(ARM.dof).at[0].set(1.0)  # torsion rate: points on the axis do not move
     assert float(jnp.max(jnp.abs(_code(ARM, straight, twist_only)["terms"].D))) == 0.0
 
@@ -176,9 +177,9 @@ def test_straight_piece_closed_forms():
                  m[5] * l**3 / 3])
     M[2, 4] = M[4, 2] = m[4] * l**4 / 8   # bending rate kz <-> shear rate ey (v_y)
     M[1, 5] = M[5, 1] = -m[5] * l**4 / 8  # bending rate ky <-> shear rate ez (v_z)
-    q = ss.reference_strain(arm)
+    q = ss.rest_strain(arm)
     qd = jnp.zeros(6)
-    t = eqx.filter_jit(ss.dynamics_terms)(arm, q, qd)
+    t = eqx.filter_jit(dynamics_terms)(arm, q, qd)
     close(t.M, M, 1e-14)
     gb = np.array([1.0, 9.81, 2.0])  # R_r^T g, by hand
     w = (rho - rho_f) * A
@@ -187,7 +188,7 @@ def test_straight_piece_closed_forms():
     f = np.array([1.0, 10.0, -3.0])
     Qtip = np.array([0.0, -f[2] * l**2 / 2, f[1] * l**2 / 2, *(f * l)])
     close(t.tip, Qtip, 1e-14)
-    close(t.s, Qg + Qtip, 1e-14)  # = nonlinear_forces (test_fast_path_equals_matrix_form...)
+    close(t.s, Qg + Qtip, 1e-14)  # = noncontrol_forces (test_fast_path_equals_matrix_form...)
 
 
 def test_elastic_and_viscous_forces_closed_form():
@@ -202,7 +203,7 @@ def test_elastic_and_viscous_forces_closed_form():
     sigma = np.array([G * I, E * J, E * J, E * A, G * A, G * A])
     y = 3e3 * np.array([I, 3 * J, 3 * J, 3 * A, A, A])
     q, qd = random_state(arm, 3, 1.0)
-    dq = np.asarray(q - ss.reference_strain(arm)).reshape(3, 6)
+    dq = np.asarray(q - ss.rest_strain(arm)).reshape(3, 6)
     code = _code(arm, q, qd)
     close(code["s_static"], -(l[:, None] * sigma * dq).reshape(-1), 1e-14)
     t = code["terms"]

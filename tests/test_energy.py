@@ -14,7 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import soro_spt as ss
-from experiments.validate_model import bent_state
+from soro_spt.reference import dynamics_terms
+from soro_spt.reference.cases import bent_state
 
 # Two pieces with gravity + buoyancy and the 10 N tip load (paper preset).
 LOSSY = ss.paper_arm(2, drag_tangent=0.3)
@@ -67,7 +68,7 @@ def test_energy_decreases_with_viscosity_and_drag(initial_state):
 def _power_balance(arm, q, qd, u):
     qdd = ss.forward_dynamics(arm, q, qd, u)
     _, dE = jax.jvp(lambda q, qd: ss.energy(arm, q, qd), (q, qd), (qd, qdd))
-    t = ss.dynamics_terms(arm, q, qd)
+    t = dynamics_terms(arm, q, qd)
     return dE, qd @ (u - t.Y @ qd - t.D @ qd), qd @ t.Y @ qd, qd @ t.D @ qd
 
 

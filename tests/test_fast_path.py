@@ -9,7 +9,7 @@ import pytest
 
 import soro_spt as ss
 from soro_spt import lie
-from soro_spt.dynamics import dynamics_terms
+from soro_spt.reference import dynamics_terms
 
 THETAS = (0.0, 1e-12, 1e-9, 1e-6, 1e-4, 1e-2, 1.0, 1.999, 2.0, 2.001, 5.0)
 
@@ -56,7 +56,7 @@ def test_fast_path_matches_oracle_strong_bends(n, bend):
     """Strong bends put x |k| above 2 (closed-form branch) at some points."""
     arm = ss.paper_arm(n, added_mass=0.5, drag_tangent=0.3, piece_length=jnp.linspace(0.4, 0.8, n))
     rng = np.random.default_rng(n)
-    q = ss.reference_strain(arm) + jnp.asarray(rng.normal(size=arm.dof) * np.tile([bend] * 3 + [0.2] * 3, n))
+    q = ss.rest_strain(arm) + jnp.asarray(rng.normal(size=arm.dof) * np.tile([bend] * 3 + [0.2] * 3, n))
     qd = jnp.asarray(rng.normal(size=arm.dof))
     ref = dynamics_terms(arm, q, qd)
     M, s = jax.jit(ss.mass_and_forces)(arm, q, qd)
@@ -65,13 +65,13 @@ def test_fast_path_matches_oracle_strong_bends(n, bend):
     if n == 1:  # the separate entry points run the same code
         np.testing.assert_allclose(jax.jit(ss.mass_matrix)(arm, q), M, rtol=0,
                                    atol=1e-15 * float(jnp.abs(M).max()))
-        np.testing.assert_allclose(jax.jit(ss.nonlinear_forces)(arm, q, qd), s, rtol=0,
+        np.testing.assert_allclose(jax.jit(ss.noncontrol_forces)(arm, q, qd), s, rtol=0,
                                    atol=1e-15 * float(jnp.abs(s).max()))
 
 
 def test_fast_path_gradient_at_straight_rod():
     arm = ss.paper_arm(2)
-    q0 = ss.reference_strain(arm)
+    q0 = ss.rest_strain(arm)
     qd = jnp.ones(arm.dof) * 0.1
     loss = jax.jit(lambda q: jnp.sum(ss.forward_dynamics(arm, q, qd) ** 2))
     g = jax.jit(jax.grad(loss))(q0)

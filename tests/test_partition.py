@@ -31,7 +31,7 @@ def test_split_merge_roundtrip_non_contiguous():
 def test_blocks_and_eps_against_explicit_matrices():
     arm = S.paper_arm(4, quadrature_points=2)
     p = Partition(4, fast=(1, 2), slow=(0, 3))
-    q = S.reference_strain(arm) + 0.1 * jax.random.normal(jax.random.PRNGKey(0), (24,))
+    q = S.rest_strain(arm) + 0.1 * jax.random.normal(jax.random.PRNGKey(0), (24,))
     M = jax.jit(S.mass_matrix)(arm, q)
     b = blocks(p, M)
     # Reassemble in the (fast, slow) order and compare with a permutation of M.
@@ -48,7 +48,7 @@ def test_blocks_and_eps_against_explicit_matrices():
 def test_eps_grows_when_pieces_move_to_the_slow_set():
     """More slow (perturbation) mass and less core mass: ``eps`` increases."""
     arm = S.paper_arm(6, quadrature_points=2)
-    M = jax.jit(S.mass_matrix)(arm, S.reference_strain(arm))
+    M = jax.jit(S.mass_matrix)(arm, S.rest_strain(arm))
     eps = [float(perturbation_ratio(Partition.proximal(6, k), M)) for k in (5, 4, 3, 2)]
     assert all(a < b for a, b in zip(eps, eps[1:])), eps
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import soro_spt as ss
-from experiments.validate_model import bent_state
+from soro_spt.reference.cases import bent_state
 from soro_spt.arm import DEFAULT_QUADRATURE_POINTS
 from soro_spt.quadrature import gauss_legendre
 
@@ -49,7 +49,7 @@ def test_point_weights_sum_to_piece_lengths():
     """
     arm = ss.Arm(num_pieces=3, piece_length=jnp.array([0.3, 0.5, 0.7]), radius=0.1, young=1e5,
                  poisson=0.3, viscosity=0.0, density=1000.0, gravity=(-9.81, 0.0, 0.0))
-    V = eqx.filter_jit(ss.potential_energy)(arm, ss.reference_strain(arm))
+    V = eqx.filter_jit(ss.potential_energy)(arm, ss.rest_strain(arm))
     np.testing.assert_allclose(V, 1000.0 * np.pi * 0.01 * 9.81 * 1.5**2 / 2, rtol=16 * EPS)
 
 

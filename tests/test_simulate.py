@@ -139,7 +139,7 @@ def test_compiles_once_and_the_slow_torque_is_held_for_m_fast_periods():
 def test_failures_are_reported_with_time_and_state(runs):
     """A non-finite initial state: status NONFINITE at t = 0 (throw=False), a clear
     ``SimulationError`` naming the time and the state (throw=True)."""
-    bad = S.reference_strain(ARM).at[4].set(jnp.nan)
+    bad = S.rest_strain(ARM).at[4].set(jnp.nan)
     kw = dict(t1=T1, h_fast=H, slow_every=M_EVERY)
     sol = simulate_spt(ARM, _ctrl(), REF, q0=bad, throw=False, **kw)
     assert int(sol.status) == NONFINITE and float(sol.failure_time) == 0.0

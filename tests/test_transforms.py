@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import soro_spt as ss
-from experiments.validate_model import bent_state
+from soro_spt.reference.cases import bent_state
 
 ARM = ss.paper_arm(2)  # every force on (paper preset)
-STRAIGHT = ss.reference_strain(ARM)
+STRAIGHT = ss.rest_strain(ARM)
 
 
 @eqx.filter_jit

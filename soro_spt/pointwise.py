@@ -1,4 +1,4 @@
-r"""Component-major small linear algebra for the fast dynamics path.
+r"""Pointwise SE(3) algebra for the fast dynamics path: components first, points last.
 
 Arrays carry their *components* before a trailing *points* axis: a 3-vector
 field is ``(..., 3, P)``, a 3x3 matrix field ``(..., 3, 3, P)``, a scalar field
@@ -30,7 +30,7 @@ def dot(a, b):
     return a[..., 0, :] * b[..., 0, :] + a[..., 1, :] * b[..., 1, :] + a[..., 2, :] * b[..., 2, :]
 
 
-def mm(a, b):
+def matmul(a, b):
     """Pointwise ``a @ b``: (..., m, k, P), (..., k, n, P) -> (..., m, n, P)."""
     out = a[..., :, 0:1, :] * b[..., 0:1, :, :]
     for k in range(1, a.shape[-2]):
@@ -38,7 +38,7 @@ def mm(a, b):
     return out
 
 
-def mv(a, v):
+def matvec(a, v):
     """Pointwise ``a @ v``: (..., m, n, P), (..., n, P) -> (..., m, P)."""
     out = a[..., :, 0, :] * v[..., 0:1, :]
     for k in range(1, a.shape[-2]):
@@ -46,7 +46,7 @@ def mv(a, v):
     return out
 
 
-def mtv(a, v):
+def matvec_t(a, v):
     """Pointwise ``a^T @ v``: (..., m, n, P), (..., m, P) -> (..., n, P)."""
     out = a[..., 0, :, :] * v[..., 0:1, :]
     for k in range(1, a.shape[-3]):
@@ -54,7 +54,7 @@ def mtv(a, v):
     return out
 
 
-def tr(a):
+def transpose(a):
     """Pointwise transpose of a matrix field."""
     return jnp.swapaxes(a, -3, -2)
 
@@ -77,51 +77,51 @@ def eye3(dtype):
     return jnp.eye(3, dtype=dtype)[:, :, None]
 
 
-def sc(c):
+def matrix_factor(c):
     """Scalar field (..., P) as a factor of a matrix field (..., 3, 3, P)."""
     return c[..., None, None, :]
 
 
-def vc(c):
+def vector_factor(c):
     """Scalar field (..., P) as a factor of a vector field (..., n, P)."""
     return c[..., None, :]
 
 
-def blocks(a, b, c, d):
+def block_matrix(a, b, c, d):
     """``[[a, b], [c, d]]`` from four matrix fields."""
     return jnp.concatenate([jnp.concatenate([a, b], -2), jnp.concatenate([c, d], -2)], -3)
 
 
-def cat(a, b):
+def vstack(a, b):
     """Stack two vector fields: ``[a; b]``."""
     return jnp.concatenate([a, b], -2)
 
 
-def ad(y, u):
+def bracket(y, u):
     """``ad_y u = [y, u]`` of twist fields (..., 6, P)."""
     y0, y1, u0, u1 = y[..., :3, :], y[..., 3:, :], u[..., :3, :], u[..., 3:, :]
-    return cat(cross(y0, u0), cross(y1, u0) + cross(y0, u1))
+    return vstack(cross(y0, u0), cross(y1, u0) + cross(y0, u1))
 
 
-def coad_t(y, h):
+def ad_transpose(y, h):
     """``ad_y^T h`` of a twist field ``y`` and a wrench field ``h``, (..., 6, P)."""
     y0, y1, h0, h1 = y[..., :3, :], y[..., 3:, :], h[..., :3, :], h[..., 3:, :]
-    return -cat(cross(y0, h0) + cross(y1, h1), cross(y0, h1))
+    return -vstack(cross(y0, h0) + cross(y1, h1), cross(y0, h1))
 
 
-def Ad_inv(R, p, V):
+def twist_to_child(R, p, V):
     """``Ad_g^{-1} V`` for ``g = (R, p)``: the twist ``V`` seen from frame ``g``."""
     w = V[..., :3, :]
-    return cat(mtv(R, w), mtv(R, V[..., 3:, :] - cross(p, w)))
+    return vstack(matvec_t(R, w), matvec_t(R, V[..., 3:, :] - cross(p, w)))
 
 
-def Ad(R, p, V):
+def twist_to_parent(R, p, V):
     """``Ad_g V`` for ``g = (R, p)``: a twist given in frame ``g`` expressed in the parent frame."""
-    w = mv(R, V[..., :3, :])
-    return cat(w, mv(R, V[..., 3:, :]) + cross(p, w))
+    w = matvec(R, V[..., :3, :])
+    return vstack(w, matvec(R, V[..., 3:, :]) + cross(p, w))
 
 
-def Ad_inv_T(R, p, F):
+def wrench_to_parent(R, p, F):
     """``Ad_g^{-T} F``: a wrench given in frame ``g`` expressed in the parent frame."""
-    Rf = mv(R, F[..., 3:, :])
-    return cat(mv(R, F[..., :3, :]) + cross(p, Rf), Rf)
+    Rf = matvec(R, F[..., 3:, :])
+    return vstack(matvec(R, F[..., :3, :]) + cross(p, Rf), Rf)
