@@ -163,7 +163,7 @@ def simulate_pd_timed(arm, ctrl, reference, repeat=1, **kw):
     """``simulate_pd`` (``throw=False``) AOT-compiled and timed: ``(sol, compile_s, run_s)``."""
     from soro_spt.simulate import simulate_pd
 
-    kw = dict(dict(hold=False, rtol=1e-6, atol=1e-8, max_steps=4096), **kw)
+    kw = dict(dict(hold="acceleration", rtol=1e-6, atol=1e-8, max_steps=4096), **kw)
     return compiled_run(lambda arm, ctrl, ref: simulate_pd(arm, ctrl, ref, throw=False, **kw),
                         arm, ctrl, reference, repeat=repeat,
                         key=("simulate_pd", tuple(sorted(kw.items()))))

@@ -22,11 +22,11 @@ PAPER_BASE_ROTATION = ((0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0))
 DEFAULT_QUADRATURE_POINTS = 6
 
 
-def _array(x):
+def as_float_array(x):
     return jnp.asarray(x, dtype=jnp.result_type(float))
 
 
-def _concrete(x):
+def concrete(x):
     """``x`` as a NumPy array, or ``None`` when it is traced (checked later, if at all)."""
     try:
         return np.asarray(x)
@@ -35,7 +35,7 @@ def _concrete(x):
 
 
 def _require(name, value, ok, expected):
-    v = _concrete(value)
+    v = concrete(value)
     if v is None:
         return
     if v.size and not np.all(np.isfinite(v)):
@@ -57,20 +57,20 @@ class Arm(eqx.Module):
     """
 
     num_pieces: int = eqx.field(static=True)
-    piece_length: jax.Array = eqx.field(converter=_array)
-    radius: jax.Array = eqx.field(converter=_array)
-    young: jax.Array = eqx.field(converter=_array)
-    poisson: jax.Array = eqx.field(converter=_array)
-    viscosity: jax.Array = eqx.field(converter=_array)
-    density: jax.Array = eqx.field(converter=_array)
-    fluid_density: jax.Array = eqx.field(converter=_array, default=0.0)
-    drag_normal: jax.Array = eqx.field(converter=_array, default=0.0)
-    drag_tangent: jax.Array = eqx.field(converter=_array, default=0.0)
-    gravity: jax.Array = eqx.field(converter=_array, default=(0.0, 0.0, 0.0))
+    piece_length: jax.Array = eqx.field(converter=as_float_array)
+    radius: jax.Array = eqx.field(converter=as_float_array)
+    young: jax.Array = eqx.field(converter=as_float_array)
+    poisson: jax.Array = eqx.field(converter=as_float_array)
+    viscosity: jax.Array = eqx.field(converter=as_float_array)
+    density: jax.Array = eqx.field(converter=as_float_array)
+    fluid_density: jax.Array = eqx.field(converter=as_float_array, default=0.0)
+    drag_normal: jax.Array = eqx.field(converter=as_float_array, default=0.0)
+    drag_tangent: jax.Array = eqx.field(converter=as_float_array, default=0.0)
+    gravity: jax.Array = eqx.field(converter=as_float_array, default=(0.0, 0.0, 0.0))
     base_rotation: jax.Array = eqx.field(
-        converter=_array, default=((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)))
-    tip_force: jax.Array = eqx.field(converter=_array, default=(0.0, 0.0, 0.0))
-    added_mass: jax.Array = eqx.field(converter=_array, default=0.0)
+        converter=as_float_array, default=((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)))
+    tip_force: jax.Array = eqx.field(converter=as_float_array, default=(0.0, 0.0, 0.0))
+    added_mass: jax.Array = eqx.field(converter=as_float_array, default=0.0)
     quadrature_points: int = eqx.field(static=True, default=DEFAULT_QUADRATURE_POINTS)
 
     def __check_init__(self):

@@ -10,7 +10,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .control import _array, _check_gain, _quad
+from .arm import as_float_array as _array
+from .control.gains import check_gain as _check_gain, quadratic as _quad
 
 __all__ = ["strain_error", "settling_time", "final_error", "cost"]
 

@@ -269,11 +269,13 @@ def test_bad_inputs():
         simulate_spt(ARM, ctrl, REF, max_steps=0, **kw)
     with pytest.raises(ValueError, match=r"q0 must have shape \(18,\)"):
         simulate_spt(ARM, ctrl, REF, q0=jnp.zeros(12), **kw)
-    with pytest.raises(ValueError, match="needs an SPTController"):
-        simulate_spt(ARM, PDController(1.0, 1.0), REF, **kw)
+    with pytest.raises(ValueError, match="plant='decomposed' needs a controller with a fast/slow"):
+        simulate_spt(ARM, PDController(1.0, 1.0), REF, plant="decomposed", **kw)
+    with pytest.raises(TypeError, match="controller must be a soro_spt.control.Controller"):
+        simulate_spt(ARM, object(), REF, **kw)
     with pytest.raises(ValueError, match=r"PDController.kp must be a scalar, \(18,\)"):
         simulate_pd(ARM, PDController(jnp.ones(6), 1.0), REF, t1=1.0)
-    with pytest.raises(ValueError, match=r"t1 = 1 must be a positive integer multiple of dt = 0.3"):
+    with pytest.raises(ValueError, match=r"t1 = 1 must be a positive integer multiple of h_slow = 0.3"):
         simulate_pd(ARM, PDController(1.0, 1.0), REF, t1=1.0, dt=0.3)
     with pytest.raises(ValueError, match="model must be an Arm with the plant's 3 pieces"):
         simulate_spt(ARM, ctrl, REF, model=S.paper_arm(2), **kw)

@@ -1,0 +1,28 @@
+r"""Strain-regulation controllers under one sampled-controller protocol.
+
+- :mod:`~soro_spt.control.protocol`: :class:`Controller`, what the simulator calls;
+- :mod:`~soro_spt.control.references`: :class:`SetPoint`, :class:`Trajectory`;
+- :mod:`~soro_spt.control.gains`: scalar / diagonal / SPD matrix gains;
+- :mod:`~soro_spt.control.backstepping`: the backstepping template and the fast and
+  slow subsystem gains;
+- :mod:`~soro_spt.control.spt`: :class:`SPTController`, the paper's two-rate law;
+- :mod:`~soro_spt.control.pd`: :class:`PDController`, the single-layer baseline.
+
+Gains are array leaves (``jax.vmap``/``jax.grad`` reach them); build batches with
+``eqx.filter_vmap`` over the constructors. Derivations: docs/controllers.md.
+"""
+
+from .backstepping import FastBackstepping as FastBackstepping
+from .backstepping import SlowBackstepping as SlowBackstepping
+from .backstepping import backstepping_acceleration as backstepping_acceleration
+from .backstepping import backstepping_dissipation as backstepping_dissipation
+from .backstepping import backstepping_lyapunov as backstepping_lyapunov
+from .pd import PDController as PDController
+from .pd import gravity_and_tip as gravity_and_tip
+from .protocol import Controller as Controller
+from .references import SetPoint as SetPoint
+from .references import Trajectory as Trajectory
+from .references import check_reference as check_reference
+from .references import tracking_errors as tracking_errors
+from .spt import SPTController as SPTController
+from .spt import SPTHeld as SPTHeld

@@ -1,0 +1,74 @@
+r"""The sampled-controller protocol: what every controller implements.
+
+A digital controller acts at sample instants and holds something in between. The
+simulator (:func:`soro_spt.simulate`) runs every controller through the same
+calls, at two rates (a fast period ``h_f`` and a slow period ``h_s = m h_f``):
+
+- ``init(terms, t, q, qd, ref) -> held``: the held pytree before the first sample
+  (its structure and shapes; values are replaced at the first sample);
+- ``sample_slow(terms, t, q, qd, ref, held) -> held``: at every slow instant
+  (default: nothing; single-rate controllers act at the fast rate only);
+- ``sample_fast(terms, t, q, qd, ref, held) -> held``: at every fast instant
+  (after ``sample_slow`` when both tick);
+- ``torque(terms, q, qd, held) -> u``: the law between samples, re-formed from the
+  model at the current state (``hold="acceleration"``);
+- ``held_torque(terms, q, qd, held) -> u``: what is written to the actuators at a
+  fast sample and held until the next (``hold="torque"``; default ``torque``);
+- ``diagnostics(terms, q, qd, ref, held) -> dict``: scalars recorded at every
+  sample (Lyapunov functions, time scales; default none);
+- ``check(arm)``: ``ValueError`` unless the controller fits the arm.
+
+``terms`` is a :class:`~soro_spt.terms.ModelTerms`: the controller's own model of the
+arm evaluated at the state it sampled. ``ref = (q^d, qd^d, qdd^d)`` is the reference
+at the sample time.
+
+Controllers that split the arm into fast and slow pieces can also run on the
+paper's decomposed plant: they have a field ``partition`` (a
+:class:`~soro_spt.partition.Partition`) and implement
+``coupling(held) -> (qdd_s, qdd_f)``, the held accelerations each subsystem assumes
+for the other.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import equinox as eqx
+
+__all__ = ["Controller"]
+
+
+class Controller(eqx.Module):
+    """Base class of sampled controllers (module docstring)."""
+
+    @abc.abstractmethod
+    def check(self, arm) -> None:
+        """``ValueError`` unless the controller's gains and topology fit ``arm``."""
+
+    @abc.abstractmethod
+    def init(self, terms, t, q, qd, ref):
+        """The held pytree before the first sample."""
+
+    def sample_slow(self, terms, t, q, qd, ref, held):
+        """Decisions at a slow instant (default: none)."""
+        return held
+
+    @abc.abstractmethod
+    def sample_fast(self, terms, t, q, qd, ref, held):
+        """Decisions at a fast instant."""
+
+    @abc.abstractmethod
+    def torque(self, terms, q, qd, held):
+        """The generalised force ``u`` (6N,) re-formed at the current state."""
+
+    def held_torque(self, terms, q, qd, held):
+        """The generalised force written to the actuators at a fast sample."""
+        return self.torque(terms, q, qd, held)
+
+    def diagnostics(self, terms, q, qd, ref, held) -> dict:
+        """Scalars recorded at every sample (e.g. Lyapunov functions)."""
+        return {}
+
+    def coupling(self, held):
+        """``(qdd_s, qdd_f)``: held accelerations each subsystem assumes for the other."""
+        raise NotImplementedError(f"{type(self).__name__} has no fast/slow coupling")

@@ -1,0 +1,140 @@
+r"""Closed-loop simulation: one multi-rate runner for every controller.
+
+:func:`simulate` runs any :class:`~soro_spt.control.Controller` on the PCS plant.
+Fast period ``h_f``, slow period ``h_s = m h_f``, realised as nested ``lax.scan``s:
+at every slow instant the controller samples its slow layer, at every fast instant
+its fast layer; the plant is advanced over each fast period with a diffrax solver
+(adaptive inside the period).
+
+- ``hold="acceleration"`` (default): what the controller decided at its samples is
+  held, and the torque is re-formed from its model at the current state between
+  samples (for SPT: the backstepping targets are held, an inner inverse-dynamics
+  loop; for PD: the law is evaluated continuously).
+- ``hold="torque"``: zero-order hold of the torque written at each fast sample
+  (SPT: ``u_s`` as formed at the last slow sample): what a digital controller on a
+  robot does.
+- ``plant="full"``: the true coupled dynamics; ``plant="decomposed"``: the paper's
+  scheme, for controllers with a fast/slow partition (each subsystem integrated
+  with the other frozen at the slow sample and the held coupling acceleration).
+- ``model=``: the controller's own arm (parameters differ from the plant's).
+- ``u_max``: actuator saturation; ``noise``: seeded measurement noise
+  (:class:`Noise`); ``delay``: measurement delay in seconds, a whole number of fast
+  periods. Noise and delay act on what the controller samples; with
+  ``hold="acceleration"`` the torque between samples is re-formed at the plant's
+  true state (an idealised inner loop; use ``hold="torque"`` for a digital one).
+
+All of it is ``jit``-able, ``eqx.filter_vmap``-able over batched controllers, arms,
+noise keys (topology and time grid are static) and differentiable in every leaf
+(diffrax's checkpointed adjoint inside a period, ``jax.checkpoint`` around each slow
+period).
+
+**Failures.** Every period is solved with ``throw=False``; the first failure is
+recorded in :attr:`Solution.status` with its time and the last finite state, and the
+run is frozen from there (later periods take zero steps), so one diverging member of
+a batch does not poison the others. With ``throw=True`` (default) a failure raises
+:class:`SimulationError` when called eagerly, or an ``eqx.error_if`` runtime error
+under a transformation.
+"""
+
+from __future__ import annotations
+
+import diffrax
+import equinox as eqx
+import jax
+
+from ..arm import Arm
+from ..control.protocol import Controller
+from ..control.references import check_reference
+from ..partition import Partition
+from ._closed_loop import run
+from ._settings import Noise, check_model, check_u_max, initial_state, settings
+from ._solution import (
+    MAX_STEPS,
+    NONFINITE,
+    SOLVER_FAILED,
+    STATUS_MESSAGES,
+    SUCCESS,
+    SimulationError,
+    Solution,
+    raise_if_failed,
+)
+
+__all__ = ["simulate", "simulate_spt", "simulate_pd", "stiff_solver", "Noise", "Solution",
+           "SimulationError", "raise_if_failed", "SUCCESS", "MAX_STEPS", "NONFINITE",
+           "SOLVER_FAILED", "STATUS_MESSAGES"]
+
+
+def stiff_solver() -> diffrax.AbstractSolver:
+    """The recommended solver for stiff closed loops (viscoelastic plant kept in the
+    loop: PD, the open-loop arm, torque hold): an L-stable ESDIRK method with the
+    Jacobian from JAX (docs/performance.md, "Stiff solver")."""
+    return diffrax.Kvaerno5()
+
+
+def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: float = 0.01,
+             slow_every: int | None = None, h_slow: float | None = None, plant: str = "full",
+             hold: str = "acceleration", model: Arm | None = None, solver=None,
+             rtol: float = 1e-6, atol: float = 1e-8, max_steps: int = 4096, u_max=None,
+             noise: Noise | None = None, delay: float = 0.0, throw: bool = True, q0=None,
+             qd0=None) -> Solution:
+    r"""Run ``controller`` on ``arm`` from ``t = 0`` to ``t1`` (module docstring).
+
+    **Arguments:**
+
+    - ``arm``: the plant; ``controller``: any :class:`~soro_spt.control.Controller`;
+      ``reference``: ``t -> (q^d, qd^d, qdd^d)`` (e.g. :class:`~soro_spt.SetPoint`).
+    - ``t1``: horizon (s), a multiple of ``h_slow``. ``h_fast``: fast period ``h_f`` (s).
+      ``slow_every``: ``m`` (integer, default 10) or ``h_slow = m h_f``. Static.
+    - ``plant``: ``"full"`` or ``"decomposed"``; ``hold``: ``"acceleration"`` or
+      ``"torque"``; ``model``: the controller's arm (default: the plant, exact model).
+    - ``solver``: a diffrax solver (default ``diffrax.Dopri5()``;
+      :func:`stiff_solver` for stiff loops); ``rtol``, ``atol``: its tolerances;
+      ``max_steps``: its step budget per period (and the size of the checkpointing
+      for gradients).
+    - ``u_max``: saturation, scalar or ``(6N,)``, ``|u_i| <= u_max_i``; ``noise``: a
+      :class:`Noise`; ``delay``: measurement delay (s), a multiple of ``h_fast``.
+    - ``throw``: raise on failure or only record ``Solution.status``.
+    - ``q0``, ``qd0``: initial state, default the straight rod at rest.
+
+    **Returns:** a :class:`Solution` on the fast grid.
+    """
+    if not isinstance(arm, Arm):
+        raise TypeError(f"arm must be a soro_spt.Arm, got {type(arm).__name__}")
+    if not isinstance(controller, Controller):
+        raise TypeError(f"controller must be a soro_spt.control.Controller (e.g. "
+                        f"SPTController, PDController), got {type(controller).__name__}")
+    cfg = settings(t1=t1, h_fast=h_fast, slow_every=slow_every, h_slow=h_slow, plant=plant,
+                   hold=hold, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps,
+                   delay=delay)
+    controller.check(arm)
+    if cfg.plant == "decomposed" and not isinstance(getattr(controller, "partition", None),
+                                                    Partition):
+        raise ValueError(f"plant='decomposed' needs a controller with a fast/slow partition "
+                         f"(e.g. SPTController), got {type(controller).__name__}")
+    check_reference(arm, reference)
+    check_model(arm, model)
+    u_max = check_u_max(arm, u_max)
+    if noise is not None and not isinstance(noise, Noise):
+        raise TypeError(f"noise must be a soro_spt.Noise or None, got {type(noise).__name__}")
+    q0, qd0 = initial_state(arm, q0, qd0)
+    sol = run(arm, model, controller, reference, q0, qd0, u_max, noise, cfg)
+    if not throw:
+        return sol
+    if isinstance(sol.status, jax.core.Tracer):
+        # Under a transformation only a static message is possible.
+        return eqx.error_if(sol, sol.status != SUCCESS,
+                            "simulate: the closed loop failed (exhausted step budget or "
+                            "non-finite state); rerun with throw=False and read "
+                            "Solution.status, failure_time, failure_q, failure_qd")
+    return raise_if_failed(sol, "simulate",
+                           f" (max_steps = {cfg.max_steps} per period of {cfg.h:g} s)")
+
+
+def simulate_spt(arm, controller, reference, **kwargs) -> Solution:
+    """:func:`simulate` (kept for the paper's name of the two-rate SPT run)."""
+    return simulate(arm, controller, reference, **kwargs)
+
+
+def simulate_pd(arm, controller, reference, *, t1, dt=0.01, **kwargs) -> Solution:
+    """:func:`simulate` at one rate, period ``dt`` (``h_fast = dt``, ``slow_every = 1``)."""
+    return simulate(arm, controller, reference, t1=t1, h_fast=dt, slow_every=1, **kwargs)

@@ -1,0 +1,106 @@
+r"""The closed loop: nested scans over slow and fast periods, one runner for every
+controller (through the protocol of :mod:`soro_spt.control.protocol`)."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ..partition import merge, split
+from ..terms import ModelTerms
+from ._integrate import advance, all_finite, next_dt
+from ._plant import block_row_field, full_field
+from ._schedule import Sample, Sensor, output, sample
+from ._settings import Settings
+from ._solution import NONFINITE, SUCCESS, Failure, Solution
+
+__all__ = ["run"]
+
+
+def _plant_args(arm, model, controller, held, u, u_max, torque_hold):
+    if torque_hold:
+        return dict(arm=arm, u=u)
+    return dict(arm=arm, model=model, controller=controller, held=held, u_max=u_max)
+
+
+@eqx.filter_jit
+def run(arm, model, controller, reference, q0, qd0, u_max, noise, cfg: Settings) -> Solution:
+    """Simulate ``cfg.num_fast`` fast periods from ``(q0, qd0)`` (arguments checked)."""
+    h, m = cfg.h, cfg.slow_every
+    ctrl_arm = arm if model is None else model
+    torque_hold = cfg.hold == "torque"
+    decomposed = cfg.plant == "decomposed"
+    part = controller.partition if decomposed else None
+    sensor = Sensor(cfg.delay, noise)
+    fast_row = block_row_field(part, fast=True) if decomposed else None
+    slow_row = block_row_field(part, fast=False) if decomposed else None
+
+    def point(k, y, past):
+        t = k * h
+        measured, past = sensor.read(k, y, past)
+        return Sample(ctrl_arm, t, measured, reference(t)), past
+
+    def fast_period(carry, j, k):
+        y, held, past, dt, fail = carry
+        at, past = point(k * m + j, y, past)
+        held = sample(controller, at, held, "fast")
+        u = output(controller, at, held, torque_hold, u_max)
+        records = controller.diagnostics(at.terms, at.q, at.qd, at.ref, held)
+        fail = fail.record(jnp.where(all_finite(u), SUCCESS, NONFINITE), at.t, *y)
+        args = _plant_args(arm, model, controller, held, u, u_max, torque_hold)
+        if decomposed:
+            (q_f, q_s), (qd_f, qd_s) = split(part, y[0]), split(part, y[1])
+            args.update(frozen=(q_s, qd_s), coupling=controller.coupling(held)[0])
+            (q_f, qd_f), steps, acc, code = advance(fast_row, (q_f, qd_f), at.t, h, args, dt,
+                                                    fail.failed, cfg)
+            y1 = (merge(part, q_f, q_s), merge(part, qd_f, qd_s))
+        else:
+            y1, steps, acc, code = advance(full_field, y, at.t, h, args, dt, fail.failed, cfg)
+        fail = fail.record(code, at.t, *y)
+        out = dict(q=y[0], qd=y[1], u=u, num_steps=steps, records=records)
+        return (y1, held, past, next_dt(h, acc, dt), fail), out
+
+    def slow_period(carry, k):
+        y, held, past, dt, dt_slow, fail = carry
+        at, _ = point(k * m, y, past)  # the same reading as the first fast sample's
+        held = sample(controller, at, held, "slow")
+        if decomposed:  # what the slow thread holds over the whole slow period
+            held_tick = sample(controller, at, held, "fast")
+            u_tick = output(controller, at, held_tick, torque_hold, u_max)
+        (y1, held, past, dt, fail), out = jax.lax.scan(
+            lambda c, j: fast_period(c, j, k), (y, held, past, dt, fail), jnp.arange(m))
+        if decomposed:
+            (q_f, q_s), (qd_f, qd_s) = split(part, y[0]), split(part, y[1])
+            args = _plant_args(arm, model, controller, held_tick, u_tick, u_max, torque_hold)
+            args.update(frozen=(q_f, qd_f), coupling=controller.coupling(held_tick)[1])
+            (q_s, qd_s), steps, acc, code = advance(slow_row, (q_s, qd_s), at.t, m * h, args,
+                                                    dt_slow, fail.failed, cfg)
+            fail = fail.record(code, at.t, *y)
+            y1 = (merge(part, split(part, y1[0])[0], q_s), merge(part, split(part, y1[1])[0], qd_s))
+            dt_slow = next_dt(m * h, acc, dt_slow)
+            out["num_slow_steps"] = steps
+        return (y1, held, past, dt, dt_slow, fail), out
+
+    y0 = (q0, qd0)
+    past0 = sensor.init(y0)
+    first, _ = point(0, y0, past0)
+    held0 = controller.init(*first.args())
+    carry0 = (y0, held0, past0, jnp.asarray(h, q0.dtype), jnp.asarray(m * h, q0.dtype),
+              Failure.none(q0))
+    (yT, heldT, _, _, _, fail), out = jax.lax.scan(jax.checkpoint(slow_period), carry0,
+                                                    jnp.arange(cfg.num_slow))
+    n = cfg.num_fast
+    flatten = lambda v: v.reshape((n,) + v.shape[2:])  # noqa: E731
+    slow_steps = out.pop("num_slow_steps", None)
+    out = jax.tree_util.tree_map(flatten, out)
+    tT = n * h
+    last_terms = ModelTerms(ctrl_arm, *yT)
+    last = dict(q=yT[0], qd=yT[1],
+                records=controller.diagnostics(last_terms, *yT, reference(tT), heldT))
+    cat = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]], 0),
+                                 dict(q=out["q"], qd=out["qd"], records=out["records"]), last)
+    return Solution(ts=h * jnp.arange(n + 1, dtype=q0.dtype), q=cat["q"], qd=cat["qd"],
+                    u=out["u"], records=cat["records"], num_steps=out["num_steps"],
+                    num_slow_steps=slow_steps, status=fail.status, failure_time=fail.time,
+                    failure_q=fail.q, failure_qd=fail.qd)

@@ -1,0 +1,43 @@
+r"""One sampling period: ``y' = field(t, y, args)`` over ``[t0, t0 + h]`` with the chosen
+diffrax solver (adaptive steps inside the period, PID step-size control)."""
+
+from __future__ import annotations
+
+import diffrax
+import jax
+import jax.numpy as jnp
+
+from ._solution import MAX_STEPS, NONFINITE, SOLVER_FAILED, SUCCESS
+from ._settings import Settings
+
+__all__ = ["advance", "next_dt", "all_finite"]
+
+
+def all_finite(tree) -> jax.Array:
+    leaves = jax.tree_util.tree_leaves(tree)
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+def advance(field, y, t0, h, args, dt0, frozen, cfg: Settings):
+    """Solve over one period (zero length when ``frozen``: a failed run stays put).
+
+    Returns ``(y1, steps, accepted, code)``; on failure ``y1`` is the input ``y``.
+    """
+    t1 = t0 + jnp.where(frozen, 0.0, h)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(field), cfg.solver, t0, t1, dt0, y, args,
+        stepsize_controller=diffrax.PIDController(rtol=cfg.rtol, atol=cfg.atol),
+        max_steps=cfg.max_steps, throw=False, saveat=diffrax.SaveAt(t1=True))
+    y1 = jax.tree_util.tree_map(lambda x: x[-1], sol.ys)
+    code = jnp.where(sol.result == diffrax.RESULTS.successful, SUCCESS,
+                     jnp.where(sol.result == diffrax.RESULTS.max_steps_reached, MAX_STEPS,
+                               SOLVER_FAILED))
+    code = jnp.where((code == SUCCESS) & ~all_finite(y1), NONFINITE, code)
+    good = code == SUCCESS
+    y1 = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), y1, y)
+    return y1, sol.stats["num_steps"], sol.stats["num_accepted_steps"], code
+
+
+def next_dt(h, accepted, dt):
+    """Initial step of the next period: the mean accepted step of this one."""
+    return jnp.where(accepted > 0, h / jnp.maximum(accepted, 1), dt)

@@ -1,0 +1,62 @@
+r"""What the controller sees and when it decides: the sampling schedule.
+
+At every fast instant ``k h_f`` the sensor reads the plant's state (``delay`` fast
+periods old, with seeded noise if any) and the controller samples its fast layer;
+at every slow instant ``k m h_f`` it samples its slow layer first. A layer is
+evaluated only when its rate ticks: nothing is computed and discarded.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from ..terms import ModelTerms
+from ._plant import saturate
+
+__all__ = ["Sensor", "Sample", "sample", "output"]
+
+
+class Sensor:
+    """Delay line and noise of the measurement (static ``delay`` in fast periods)."""
+
+    def __init__(self, delay: int, noise):
+        self.delay, self.noise = delay, noise
+
+    def init(self, y):
+        """The delay line before the first sample: filled with the initial state."""
+        if not self.delay:
+            return None
+        return tuple(jnp.repeat(x[None], self.delay + 1, 0) for x in y)
+
+    def read(self, k, y, past):
+        """``((q_meas, qd_meas), past')`` at sample index ``k`` of the plant state ``y``."""
+        if self.delay:
+            past = tuple(jnp.concatenate([p[1:], x[None]], 0) for p, x in zip(past, y))
+            y = (past[0][0], past[1][0])
+        if self.noise is not None:
+            y = self.noise.sample(k, *y)
+        return y, past
+
+
+class Sample:
+    """One sample instant: the controller's model terms at what it measured."""
+
+    def __init__(self, model, t, measured, ref):
+        self.t, self.ref = t, ref
+        self.q, self.qd = measured
+        self.terms = ModelTerms(model, self.q, self.qd)
+
+    def args(self):
+        return self.terms, self.t, self.q, self.qd, self.ref
+
+
+def sample(controller, point: Sample, held, layer: str):
+    """The controller's decisions at ``point`` for ``layer`` ("slow" or "fast")."""
+    step = controller.sample_slow if layer == "slow" else controller.sample_fast
+    return step(*point.args(), held)
+
+
+def output(controller, point: Sample, held, torque_hold: bool, u_max):
+    """The force at the sample: held (``hold="torque"``) or re-formed at its start."""
+    law = controller.held_torque if torque_hold else controller.torque
+    return saturate(law(point.terms, point.q, point.qd, held), u_max)

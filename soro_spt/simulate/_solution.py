@@ -1,0 +1,141 @@
+r"""What a closed-loop run returns: :class:`Solution`, status codes, failures."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["Solution", "SimulationError", "raise_if_failed", "Failure",
+           "SUCCESS", "MAX_STEPS", "NONFINITE", "SOLVER_FAILED", "STATUS_MESSAGES"]
+
+SUCCESS, MAX_STEPS, NONFINITE, SOLVER_FAILED = 0, 1, 2, 3
+STATUS_MESSAGES = {
+    SUCCESS: "success",
+    MAX_STEPS: "the integrator step budget (max_steps per period) was exhausted",
+    NONFINITE: "the state or the control became non-finite",
+    SOLVER_FAILED: "the ODE solver failed",
+}
+
+
+class SimulationError(RuntimeError):
+    """A closed-loop run failed (see the message for where and why)."""
+
+
+class Solution(eqx.Module):
+    r"""A closed-loop run sampled on the fast grid ``ts = k h_f`` (``n + 1`` samples).
+
+    - ``ts`` ``(n+1,)``; ``q``, ``qd`` ``(n+1, 6N)``: the plant's state at the samples
+      (the last entry is the final state).
+    - ``u`` ``(n, 6N)``: the generalised force applied over each period (torque hold:
+      the held value; otherwise the value re-formed at the period's start), after
+      saturation.
+    - ``records``: the controller's diagnostics at the samples, name -> ``(n+1,)``
+      (SPT: ``V2``, ``V3``, ``Sigma``, ``eps``; PD: ``Sigma``), also as attributes.
+    - ``num_steps`` ``(n,)``: integrator steps (accepted + rejected) per period;
+      ``num_slow_steps`` ``(n_slow,)`` for the decomposed plant's slow solves.
+    - ``status``: ``SUCCESS`` (0), ``MAX_STEPS`` (1), ``NONFINITE`` (2) or
+      ``SOLVER_FAILED`` (3); ``failure_time``/``failure_q``/``failure_qd``: start of the
+      failing period and the last finite state there (``nan`` when none failed).
+    """
+
+    ts: jax.Array
+    q: jax.Array
+    qd: jax.Array
+    u: jax.Array
+    num_steps: jax.Array
+    status: jax.Array
+    failure_time: jax.Array
+    failure_q: jax.Array
+    failure_qd: jax.Array
+    records: dict = eqx.field(default_factory=dict)
+    num_slow_steps: jax.Array | None = None
+
+    @property
+    def ok(self) -> jax.Array:
+        return self.status == SUCCESS
+
+    @property
+    def Sigma(self):
+        """The controller's (composite) Lyapunov function at the samples, if it has one."""
+        return self.records.get("Sigma")
+
+    @property
+    def V2(self):
+        """SPT: the fast subsystem's Lyapunov function."""
+        return self.records.get("V2")
+
+    @property
+    def V3(self):
+        """SPT: the slow subsystem's Lyapunov function."""
+        return self.records.get("V3")
+
+    @property
+    def eps(self):
+        """SPT: ``||M^p||_F / ||M^c||_F`` at the samples."""
+        return self.records.get("eps")
+
+    @property
+    def stats(self) -> dict:
+        """Integrator statistics: total steps, periods, steps per period (mean, max)."""
+        total = jnp.sum(self.num_steps, -1)
+        out = dict(num_steps=total, num_periods=self.num_steps.shape[-1],
+                   mean_steps_per_period=total / self.num_steps.shape[-1],
+                   max_steps_per_period=jnp.max(self.num_steps, -1))
+        if self.num_slow_steps is not None:
+            out["num_slow_steps"] = jnp.sum(self.num_slow_steps, -1)
+        return out
+
+
+class Failure(eqx.Module):
+    """The first failure of a run: status, period start time and last finite state."""
+
+    status: jax.Array
+    time: jax.Array
+    q: jax.Array
+    qd: jax.Array
+
+    @classmethod
+    def none(cls, q):
+        nan = jnp.full_like(q, jnp.nan)
+        return cls(jnp.asarray(SUCCESS), jnp.asarray(jnp.nan, q.dtype), nan, nan)
+
+    def record(self, code, t, q, qd):
+        new = (self.status == SUCCESS) & (code != SUCCESS)
+        pick = lambda a, b: jnp.where(new, a, b)  # noqa: E731
+        return Failure(pick(code, self.status), pick(t, self.time), pick(q, self.q),
+                       pick(qd, self.qd))
+
+    @property
+    def failed(self):
+        return self.status != SUCCESS
+
+
+def raise_if_failed(sol: Solution, who: str = "simulation", detail: str = "") -> Solution:
+    """Raise :class:`SimulationError` if ``sol`` (concrete; one run or a batch) failed.
+
+    The message names the status, the start time of the failing period and the last
+    finite state (one run) or the failing members (a batch); ``detail`` is appended to
+    a step-budget message. Returns ``sol`` otherwise.
+    """
+    status = np.asarray(sol.status)
+    if status.ndim == 0:
+        code = int(status)
+        if code != SUCCESS:
+            extra = detail if code == MAX_STEPS else ""
+            with np.printoptions(precision=4, threshold=60):
+                raise SimulationError(
+                    f"{who}: {STATUS_MESSAGES[code]}{extra} in the period starting at "
+                    f"t = {float(sol.failure_time):.6g} s; last finite state there:\n"
+                    f"  q  = {np.asarray(sol.failure_q)}\n  qd = {np.asarray(sol.failure_qd)}")
+        return sol
+    flat = status.reshape(-1)
+    bad = np.flatnonzero(flat != SUCCESS)
+    if bad.size:
+        times = np.asarray(sol.failure_time).reshape(-1)[bad]
+        raise SimulationError(
+            f"{who}: batch members {bad.tolist()} failed (statuses {flat[bad].tolist()}: "
+            f"{[STATUS_MESSAGES[int(c)] for c in flat[bad]]}; at t = {times.tolist()} s); "
+            f"the others succeeded")
+    return sol
