@@ -76,7 +76,7 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
              hold: str = "acceleration", model: Arm | None = None, solver=None,
              rtol: float = 1e-6, atol: float = 1e-8, max_steps: int = 4096, u_max=None,
              noise: Noise | None = None, delay: float = 0.0, throw: bool = True, q0=None,
-             qd0=None) -> Solution:
+             qd0=None, held0=None) -> Solution:
     r"""Run ``controller`` on ``arm`` from ``t = 0`` to ``t1`` (module docstring).
 
     **Arguments:**
@@ -94,7 +94,9 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
     - ``u_max``: saturation, scalar or ``(6N,)``, ``|u_i| <= u_max_i``; ``noise``: a
       :class:`Noise`; ``delay``: measurement delay (s), a multiple of ``h_fast``.
     - ``throw``: raise on failure or only record ``Solution.status``.
-    - ``q0``, ``qd0``: initial state, default the straight rod at rest.
+    - ``q0``, ``qd0``: initial state, default the straight rod at rest; ``held0``: the
+      controller's held pytree at the start (default ``controller.init``; e.g. the
+      ``held`` of an earlier :class:`Solution` to continue it).
 
     **Returns:** a :class:`Solution` on the fast grid.
     """
@@ -117,7 +119,7 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
     if noise is not None and not isinstance(noise, Noise):
         raise TypeError(f"noise must be a soro_spt.Noise or None, got {type(noise).__name__}")
     q0, qd0 = initial_state(arm, q0, qd0)
-    sol = run(arm, model, controller, reference, q0, qd0, u_max, noise, cfg)
+    sol = run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, cfg)
     if not throw:
         return sol
     if isinstance(sol.status, jax.core.Tracer):

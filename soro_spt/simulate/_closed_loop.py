@@ -25,8 +25,9 @@ def _plant_args(arm, model, controller, held, u, u_max, torque_hold):
 
 
 @eqx.filter_jit
-def run(arm, model, controller, reference, q0, qd0, u_max, noise, cfg: Settings) -> Solution:
-    """Simulate ``cfg.num_fast`` fast periods from ``(q0, qd0)`` (arguments checked)."""
+def run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, cfg: Settings) -> Solution:
+    """Simulate ``cfg.num_fast`` fast periods from ``(q0, qd0)`` and the controller's
+    ``held0`` (``None``: ``controller.init``); arguments checked."""
     h, m = cfg.h, cfg.slow_every
     ctrl_arm = arm if model is None else model
     torque_hold = cfg.hold == "torque"
@@ -85,7 +86,8 @@ def run(arm, model, controller, reference, q0, qd0, u_max, noise, cfg: Settings)
     y0 = (q0, qd0)
     past0 = sensor.init(y0)
     first, _ = point(0, y0, past0)
-    held0 = controller.init(*first.args())
+    if held0 is None:
+        held0 = controller.init(*first.args())
     carry0 = (y0, held0, past0, jnp.asarray(h, q0.dtype), jnp.asarray(m * h, q0.dtype),
               Failure.none(q0))
     (yT, heldT, _, _, _, fail), out = jax.lax.scan(jax.checkpoint(slow_period), carry0,
@@ -103,4 +105,4 @@ def run(arm, model, controller, reference, q0, qd0, u_max, noise, cfg: Settings)
     return Solution(ts=h * jnp.arange(n + 1, dtype=q0.dtype), q=cat["q"], qd=cat["qd"],
                     u=out["u"], records=cat["records"], num_steps=out["num_steps"],
                     num_slow_steps=slow_steps, status=fail.status, failure_time=fail.time,
-                    failure_q=fail.q, failure_qd=fail.qd)
+                    failure_q=fail.q, failure_qd=fail.qd, held=heldT)

@@ -35,6 +35,8 @@ class Solution(eqx.Module):
       (SPT: ``V2``, ``V3``, ``Sigma``, ``eps``; PD: ``Sigma``), also as attributes.
     - ``num_steps`` ``(n,)``: integrator steps (accepted + rejected) per period;
       ``num_slow_steps`` ``(n_slow,)`` for the decomposed plant's slow solves.
+    - ``held``: the controller's held pytree at the end (pass it as ``held0`` to continue
+      a run; it carries integrator states and the like).
     - ``status``: ``SUCCESS`` (0), ``MAX_STEPS`` (1), ``NONFINITE`` (2) or
       ``SOLVER_FAILED`` (3); ``failure_time``/``failure_q``/``failure_qd``: start of the
       failing period and the last finite state there (``nan`` when none failed).
@@ -51,6 +53,7 @@ class Solution(eqx.Module):
     failure_qd: jax.Array
     records: dict = eqx.field(default_factory=dict)
     num_slow_steps: jax.Array | None = None
+    held: object = None
 
     @property
     def ok(self) -> jax.Array:
