@@ -1,0 +1,87 @@
+"""One JSON schema for every experiment and benchmark, written atomically.
+
+Top level (``SCHEMA`` = 1)::
+
+    {"schema": 1, "experiment": "compare_pd", "command": "python -m ...",
+     "config": {...},            # everything that produced the numbers
+     "units": {"settling_time": "s", ...},
+     "rows": [{...}, ...],       # one record per run / member / configuration
+     ...}                        # experiment-specific extras (figures, totals)
+
+Non-finite floats are written as ``null``. Documented in docs/results.md.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import tempfile
+
+__all__ = ["SCHEMA", "UNITS", "clean", "write_json", "command_line"]
+
+SCHEMA = 1
+
+#: Units of the quantities that appear in rows (a row key not listed is dimensionless
+#: or self-describing).
+UNITS = {
+    "settling_time": "s (simulated)", "settling_time_estimate": "s (simulated)",
+    "final_error": "strain units (rad/m for curvatures, 1 for stretch/shear), max over entries",
+    "peak_torque": "generalised force, max abs entry (N m on curvature strains, N on stretch and shear strains)",
+    "wall_time": "s (wall clock)", "compile_time": "s (wall clock)", "run_time": "s (wall clock)",
+    "horizon": "s (simulated)", "h_fast": "s", "h_slow": "s", "t1": "s", "delay": "s",
+    "spectral_radius": "1", "members_per_second": "1/s", "us_per_eval": "us",
+}
+
+
+def clean(x):
+    """JSON-safe: numpy/jax scalars and arrays to Python, non-finite floats to ``None``."""
+    if isinstance(x, dict):
+        return {str(k): clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [clean(v) for v in x]
+    if hasattr(x, "shape") and getattr(x, "shape", None) != ():
+        import numpy as np
+
+        return clean(np.asarray(x).tolist())
+    if hasattr(x, "item"):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def command_line(prog: str, argv=None) -> str:
+    args = sys.argv[1:] if argv is None else list(argv)
+    return f"python -m {prog}" + (" " + " ".join(args) if args else "")
+
+
+def write_json(path, *, experiment: str, command: str, config: dict, rows: list,
+               units: dict | None = None, **extra) -> dict:
+    """Write the schema above to ``path`` (temp file + rename: never half a file).
+
+    Returns the payload (also when ``path`` is ``None``: nothing is written).
+    """
+    used = {k for r in rows for k in (r if isinstance(r, dict) else {})}
+    payload = {"schema": SCHEMA, "experiment": experiment, "command": command,
+               "config": config,
+               "units": dict({k: v for k, v in UNITS.items() if k in used}, **(units or {})),
+               "rows": rows, **extra}
+    payload = clean(payload)
+    if not path:
+        return payload
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=".json")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(payload, f, indent=1)
+            f.write("\n")
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return payload
