@@ -1,0 +1,131 @@
+"""Realism in the loop: torque hold for every controller, saturation, seeded measurement
+noise, measurement delay, and their argument checks.
+
+A probe controller defined here (not in the library) records what it measured: the
+protocol lets a new controller run without any change to the simulator.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import soro_spt as S
+
+ARM = S.paper_arm(2, quadrature_points=2)
+REF = S.SetPoint.uniform(2, [0.0, 0.0, 0.0, 1.0, 0.3, 0.0])
+PD = S.PDController(5.0, 0.5)
+SPT = S.SPTController(S.Partition.proximal(2, 1), S.FastBackstepping(5.0, 0.5))
+
+
+class Probe(S.Controller):
+    """Compensated PD that records the measured state it was given at every sample."""
+
+    kp: jax.Array = eqx.field(converter=jnp.asarray, default=5.0)
+
+    def check(self, arm):
+        pass
+
+    def init(self, terms, t, q, qd, ref):
+        return ref[0]
+
+    def sample_fast(self, terms, t, q, qd, ref, held):
+        return ref[0]
+
+    def torque(self, terms, q, qd, held):
+        return -self.kp * (q - held) - qd + terms.arm.stiffness * (held - S.rest_strain(terms.arm)) \
+            - terms.gravity_and_tip()
+
+    def diagnostics(self, terms, q, qd, ref, held):
+        return dict(q=q, qd=qd)
+
+
+def test_a_new_controller_runs_unchanged_and_sees_the_true_state_by_default():
+    sol = S.simulate(ARM, Probe(), REF, t1=0.2, h_fast=0.01, slow_every=2)
+    assert int(sol.status) == 0
+    np.testing.assert_array_equal(sol.records["q"][:-1], sol.q[:-1])
+    # Its law is PD with Kd = 1: the same closed loop as the library's PDController.
+    pd = S.simulate(ARM, S.PDController(5.0, 1.0), REF, t1=0.2, h_fast=0.01, slow_every=2)
+    np.testing.assert_allclose(sol.q, pd.q, rtol=0, atol=1e-12)
+
+
+def test_delay_shows_the_state_whole_periods_old():
+    d = 3
+    sol = S.simulate(ARM, Probe(), REF, t1=0.2, h_fast=0.01, slow_every=2, delay=d * 0.01)
+    seen, true = np.asarray(sol.records["q"][:-1]), np.asarray(sol.q[:-1])
+    np.testing.assert_array_equal(seen[d:], true[:-d])
+    np.testing.assert_array_equal(seen[:d], np.repeat(true[:1], d, 0))  # the initial state
+
+
+def test_noise_is_seeded_gaussian_and_vmaps_over_keys():
+    std = 1e-3
+    # Torque hold: the noisy sample is what acts (with hold="acceleration" the torque
+    # between samples is re-formed at the true state).
+    run = eqx.filter_jit(lambda key: S.simulate(
+        ARM, Probe(), REF, t1=0.4, h_fast=0.01, slow_every=2, hold="torque",
+        noise=S.Noise(key, q_std=std, qd_std=2 * std)))
+    a, b = run(jax.random.key(0)), run(jax.random.key(0))
+    np.testing.assert_array_equal(a.q, b.q)  # reproducible
+    n_q = np.asarray(a.records["q"][:-1] - a.q[:-1])
+    n_qd = np.asarray(a.records["qd"][:-1] - a.qd[:-1])
+    # 40 samples x 12 strains: mean within 4 sigma / sqrt(480), std within 15 %.
+    for noise, s in ((n_q, std), (n_qd, 2 * std)):
+        assert abs(noise.mean()) < 4 * s / np.sqrt(noise.size)
+        assert abs(noise.std() / s - 1) < 0.15
+    keys = jax.random.split(jax.random.key(1), 3)
+    sols = eqx.filter_vmap(run)(keys)
+    assert sols.q.shape == (3,) + a.q.shape and np.all(np.asarray(sols.status) == 0)
+    assert np.abs(np.asarray(sols.q[0] - sols.q[1])).max() > 0  # different keys differ
+    kw = dict(t1=0.4, h_fast=0.01, slow_every=2, hold="torque")
+    zero = S.simulate(ARM, Probe(), REF, noise=S.Noise(jax.random.key(0)), **kw)
+    np.testing.assert_array_equal(zero.q, S.simulate(ARM, Probe(), REF, **kw).q)
+
+
+@pytest.mark.parametrize("controller", [PD, SPT], ids=["pd", "spt"])
+def test_torque_hold_converges_to_the_continuous_law_at_first_order(controller):
+    """A zero-order hold of period h differs from the continuously re-formed law by O(h)."""
+    kw = dict(t1=0.2, slow_every=1)
+    cont = S.simulate(ARM, controller, REF, h_fast=0.001, **kw)
+    gaps = []
+    for h in (0.004, 0.002):
+        held = S.simulate(ARM, controller, REF, h_fast=h, hold="torque", **kw)
+        assert int(held.status) == 0
+        # The held torque is constant over each period: u[k] is what acted on [t_k, t_k+1).
+        gaps.append(float(jnp.max(jnp.abs(held.q[-1] - cont.q[-1]))))
+    assert gaps[1] < 0.7 * gaps[0] and gaps[1] > 0.3 * gaps[0], gaps
+
+
+def test_saturation_bounds_the_applied_force():
+    free = S.simulate(ARM, PD, REF, t1=0.2, h_fast=0.01, slow_every=2, hold="torque")
+    peak = float(jnp.max(jnp.abs(free.u)))
+    cap = 0.5 * peak
+    sat = S.simulate(ARM, PD, REF, t1=0.2, h_fast=0.01, slow_every=2, hold="torque", u_max=cap)
+    assert float(jnp.max(jnp.abs(sat.u))) <= cap * (1 + 1e-12)
+    assert float(jnp.max(jnp.abs(sat.q - free.q))) > 1e-6  # it acted
+    loose = S.simulate(ARM, PD, REF, t1=0.2, h_fast=0.01, slow_every=2, hold="torque",
+                       u_max=jnp.full(12, 10 * peak))
+    np.testing.assert_array_equal(loose.q, free.q)
+
+
+def test_bad_realism_arguments():
+    kw = dict(t1=0.2, h_fast=0.01, slow_every=2)
+    with pytest.raises(ValueError, match=r"u_max must be > 0"):
+        S.simulate(ARM, PD, REF, u_max=-1.0, **kw)
+    with pytest.raises(ValueError, match=r"u_max must be a scalar or have shape \(12,\)"):
+        S.simulate(ARM, PD, REF, u_max=jnp.ones(3), **kw)
+    with pytest.raises(ValueError, match=r"delay = 0.015 must be a non-negative integer multiple "
+                                         r"of h_fast = 0.01"):
+        S.simulate(ARM, PD, REF, delay=0.015, **kw)
+    with pytest.raises(ValueError, match="delay must be >= 0"):
+        S.simulate(ARM, PD, REF, delay=-0.01, **kw)
+    with pytest.raises(TypeError, match="Noise.key must be a jax.random key"):
+        S.Noise(jnp.zeros(2), 1e-3)
+    with pytest.raises(ValueError, match="Noise.q_std must be finite and >= 0"):
+        S.Noise(jax.random.key(0), -1.0)
+    with pytest.raises(TypeError, match="noise must be a soro_spt.Noise"):
+        S.simulate(ARM, PD, REF, noise=jax.random.key(0), **kw)
+    with pytest.raises(TypeError, match="solver must be a diffrax solver"):
+        S.simulate(ARM, PD, REF, solver="kvaerno5", **kw)
+    with pytest.raises(ValueError, match=r"PDController.kp must be a scalar, \(12,\)"):
+        S.simulate(ARM, S.PDController(jnp.ones(5), 1.0), REF, **kw)
