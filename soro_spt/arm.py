@@ -1,4 +1,4 @@
-r"""Arm parameters (an ``equinox.Module``) and the two presets of MODEL.md.
+r"""Arm parameters (an ``equinox.Module``) and the two presets (docs/model.md, "Parameter presets").
 
 Topology (``num_pieces``, ``quadrature_points``) is static; every physical
 quantity is an array leaf, so ``jax.vmap``/``jax.grad`` reach it. Derived
@@ -51,7 +51,7 @@ class Arm(eqx.Module):
     scalar (equal pieces) or a ``(num_pieces,)`` array. ``gravity`` is in the
     world frame; ``base_rotation`` maps base to world; ``tip_force`` is a dead
     load in the base frame. ``drag_normal``/``drag_tangent`` are the drag
-    coefficients ``Cd``/``Ct`` of MODEL.md; ``added_mass`` is the transverse
+    coefficients ``Cd``/``Ct`` (docs/model.md); ``added_mass`` is the transverse
     added-mass coefficient ``Ca`` (``rho_f A Ca`` on the two transverse linear
     inertias; 0 by default, as in the paper).
     """

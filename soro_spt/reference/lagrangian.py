@@ -2,7 +2,7 @@ r"""An independent Lagrangian oracle of the PCS model (tests and validation).
 
 Nothing here uses ``soro_spt``'s closed-form exponential, tangent operator,
 spatial Jacobians, recursions or quadrature module. The oracle only reads the
-raw parameter fields of an :class:`soro_spt.Arm` and follows MODEL.md literally:
+raw parameter fields of an :class:`soro_spt.Arm` and follows the model of docs/model.md literally:
 
 - poses are products of matrix exponentials,
   ``g(X) = prod_{j<n} expm(l_j hat xi_j) expm(x hat xi_n)`` (a Taylor
@@ -13,7 +13,7 @@ raw parameter fields of an :class:`soro_spt.Arm` and follows MODEL.md literally:
 - ``T = 1/2 sum_X w eta^T Ma eta``; ``M = d^2T/dqd^2``; the Coriolis vector is
   the Euler-Lagrange expression ``(d^2T/dqd dq) qd - dT/dq``;
 - the elastic, gravity/buoyancy and tip-load forces are ``-dV/dq`` of the
-  MODEL.md potentials; drag is ``sum_X w J^T [0; f(v)]`` with the MODEL.md
+  potentials of docs/model.md; drag is ``sum_X w J^T [0; f(v)]`` with the docs/model.md
   formula for ``f`` and ``J = d eta / d qd``.
 
 Only forward-mode autodiff is used (cheapest to compile here). Costs O((N K)^2) per call:
@@ -42,7 +42,7 @@ def trapezoid(points: int):
     return s, w
 
 
-# ---- SE(3) written out from MODEL.md, independently of soro_spt.lie ----
+# ---- SE(3) written out from docs/model.md, independently of soro_spt.lie ----
 _SQUARINGS = 4
 _TERMS = 18
 
@@ -155,7 +155,7 @@ def reference(arm):
 
 
 def potential_energies(arm, q, rule):
-    """``(V_elastic, V_gravity, V_tip)`` of MODEL.md."""
+    """``(V_elastic, V_gravity, V_tip)`` (docs/model.md)."""
     A, J, I = _section(arm)
     E = arm.young
     G = E / (2 * (1 + arm.poisson))

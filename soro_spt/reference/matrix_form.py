@@ -138,7 +138,7 @@ def dynamics_terms(arm: Arm, q, qd) -> DynamicsTerms:
     JT = jnp.swapaxes(J, -1, -2)
     M = jnp.sum(w * JT @ (Ma[:, None] * J), 0)
     # C1 = int J^T (coad_eta Ma + Ma ad_eta) J. The Ma ad_eta term vanishes on qd
-    # (ad_eta eta = 0), so C1 qd is MODEL.md's int J^T coad_eta Ma eta; it makes
+    # (ad_eta eta = 0), so C1 qd is int J^T coad_eta Ma eta; it makes
     # coad_eta Ma + Ma ad_eta skew, hence Mdot - 2 (C1 + C2) skew (docs/model.md).
     C1 = jnp.sum(w * JT @ (lie.coad(eta) @ (Ma[:, None] * J)
                            + Ma[:, None] * (lie.ad(eta) @ J)), 0)
