@@ -40,6 +40,7 @@ import numpy as np
 from . import pointwise as pw
 from .arm import Arm, rest_strain
 from .kinematics import check_strain, chain, local_kinematics
+from .precision import warn_if_float32
 from .quadrature import gauss_legendre
 
 
@@ -195,6 +196,7 @@ def solve_mass(M, b):
 def forward_dynamics(arm: Arm, q, qd, u=None) -> jax.Array:
     """Generalised accelerations ``qdd = M^{-1} (s + u)``, (6N,). ``u`` defaults to 0."""
     q, qd = check_strain(arm, q), check_strain(arm, qd, "qd")
+    warn_if_float32(q)
     M, s = _mass_and_forces(arm, q, qd)
     if u is not None:
         s = s + check_strain(arm, u, "u")

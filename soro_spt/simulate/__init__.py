@@ -46,6 +46,7 @@ from ..arm import Arm
 from ..control.protocol import Controller
 from ..control.references import check_reference
 from ..partition import Partition
+from ..precision import warn_if_float32
 from ._closed_loop import run
 from ._settings import Noise, check_model, check_u_max, initial_state, settings
 from ._solution import (
@@ -105,6 +106,7 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
     if not isinstance(controller, Controller):
         raise TypeError(f"controller must be a soro_spt.control.Controller (e.g. "
                         f"SPTController, PDController), got {type(controller).__name__}")
+    warn_if_float32(arm.young)
     cfg = settings(t1=t1, h_fast=h_fast, slow_every=slow_every, h_slow=h_slow, plant=plant,
                    hold=hold, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps,
                    delay=delay)
