@@ -9,7 +9,11 @@
 - :func:`start_jax`: the one place where float64, the persistent compilation cache,
   the XLA loop flag and the number of host devices are set, before JAX starts.
 - :func:`check_writable`: output folders are checked before anything is computed.
-- :func:`compiling`: prints ``compiling <what> ... (N s)``.
+- :func:`compiling`: prints ``compiling <what> ... (N s)``; :func:`compiled_run`
+  compiles ahead of time and times the run; :func:`progress`: a tqdm bar.
+- argument types and checks: :func:`positive`, :func:`positive_int`, :func:`finite`,
+  :func:`fraction`, :func:`key_values` (``KEY=VALUE`` options), :func:`check_schedule`,
+  :func:`check_fast`.
 - :func:`fmt`, :func:`table`: 3 significant digits, aligned columns.
 """
 
@@ -24,7 +28,8 @@ import tempfile
 import time
 
 __all__ = ["parser", "main", "start_jax", "check_writable", "compiling", "fmt", "table",
-           "CliError", "positive", "positive_int", "nonnegative_int"]
+           "CliError", "positive", "positive_int", "nonnegative_int", "finite", "fraction",
+           "key_values", "check_schedule", "check_fast", "compiled_run", "progress"]
 
 
 class CliError(Exception):
@@ -57,37 +62,87 @@ def parser(prog: str, doc: str, *, quick: str = "small configuration") -> argpar
 
 # ---------------------------------------------------------------- argument types
 
+def _number(text: str, convert, ok, expected: str):
+    try:
+        v = convert(text)
+    except ValueError:
+        v = None
+    if v is None or not ok(v):
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+    return v
+
+
 def positive(text: str) -> float:
     """argparse type: a finite number > 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return v
+    return _number(text, float, lambda v: math.isfinite(v) and v > 0, "a number > 0")
 
 
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-    return v
+    return _number(text, int, lambda v: v >= 1, "an integer >= 1")
 
 
 def nonnegative_int(text: str) -> int:
     """argparse type: an integer >= 0."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return v
+    return _number(text, int, lambda v: v >= 0, "an integer >= 0")
+
+
+def finite(text: str) -> float:
+    """argparse type: a finite number (``nan`` and ``inf`` are refused)."""
+    return _number(text, float, math.isfinite, "a finite number")
+
+
+def fraction(text: str) -> float:
+    """argparse type: a number in (0, 1)."""
+    return _number(text, float, lambda v: 0 < v < 1, "a number in (0, 1)")
+
+
+def key_values(items, option: str = "--model", allowed=None) -> dict:
+    """``["KEY=VALUE", ...]`` to ``{KEY: float or tuple of floats}``.
+
+    ``VALUE`` is a number or a comma-separated vector (``tip_force=0,9,0``); every
+    entry must be finite. ``allowed``: the valid keys (``CliError`` naming them for
+    any other). Repeated keys are refused.
+    """
+    out = {}
+    for item in items or ():
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key or not value.strip():
+            raise CliError(f"{option} takes KEY=VALUE (a number or a comma-separated vector, "
+                           f"e.g. young=100e3 or tip_force=0,9,0), got {item!r}")
+        if allowed is not None and key not in allowed:
+            raise CliError(f"{option}: unknown key {key!r} (one of {', '.join(sorted(allowed))})")
+        if key in out:
+            raise CliError(f"{option}: {key!r} given twice")
+        try:
+            numbers = tuple(float(v) for v in value.split(","))
+        except ValueError:
+            raise CliError(f"{option} {key}: expected a number or comma-separated numbers, "
+                           f"got {value!r}") from None
+        if not all(math.isfinite(v) for v in numbers):
+            raise CliError(f"{option} {key}: values must be finite, got {value!r}")
+        out[key] = numbers[0] if len(numbers) == 1 else numbers
+    return out
+
+
+def check_schedule(t1: float, h_fast: float, slow_every: int) -> None:
+    """``CliError`` unless the horizon ``t1`` is a whole number of slow periods
+    ``slow_every * h_fast`` (what :func:`soro_spt.simulate` requires)."""
+    h_slow = h_fast * slow_every
+    r = t1 / h_slow
+    if round(r) < 1 or abs(r - round(r)) > 1e-9 * max(1.0, r):
+        raise CliError(f"--t1 = {t1:g} s must be a whole number of slow periods "
+                       f"(--slow-every x --h-fast = {slow_every} x {h_fast:g} = {h_slow:g} s)")
+
+
+def check_fast(pieces: int, fast: int) -> None:
+    """``CliError`` unless ``1 <= fast <= pieces - 1`` (both layers need a piece)."""
+    if pieces < 2:
+        raise CliError(f"--pieces must be >= 2 for a fast/slow split, got {pieces}")
+    if not 1 <= fast <= pieces - 1:
+        raise CliError(f"--fast must be in 1..{pieces - 1} (pieces - 1: the slow layer needs "
+                       f"a piece), got {fast}")
 
 
 # ---------------------------------------------------------------- outputs
@@ -124,10 +179,19 @@ def start_jax(args=None, *, host_devices: int | None = None, fast_loops: bool = 
     float64 on; the persistent compilation cache unless ``args.no_cache`` (a folder
     that cannot be written gives a warning and no cache); ``host_devices`` CPU devices
     (e.g. ``os.cpu_count()`` for sweeps); the XLA:CPU small-loop flag when
-    ``fast_loops`` and not ``args.no_fast_loops``. Each choice is printed once.
+    ``fast_loops`` and not ``args.no_fast_loops``.
+
+    With the cache on, ``EQX_ON_ERROR`` defaults to ``nan``: equinox's run-time checks
+    (``error_if``, used by diffrax for its argument checks) then return NaN instead of
+    calling back into Python, and an executable with a host callback cannot be cached.
+    A check that fires makes the run non-finite, which ``Solution.status`` reports.
+
+    When JAX is already imported (a test or a notebook calling an entry point's
+    ``main``), the XLA flags can no longer take effect and are left as they are;
+    float64 and the cache are still switched on.
     """
     if "jax" in sys.modules:
-        raise RuntimeError("start_jax must run before JAX is imported")
+        return _configure(sys.modules["jax"], args)
     flags = os.environ.get("XLA_FLAGS", "")
     if host_devices and host_devices > 1 and "device_count" not in flags:
         flags += f" --xla_force_host_platform_device_count={int(host_devices)}"
@@ -135,8 +199,14 @@ def start_jax(args=None, *, host_devices: int | None = None, fast_loops: bool = 
         flags += " " + _FAST_LOOPS
     if flags.strip():
         os.environ["XLA_FLAGS"] = flags.strip()
+    if not getattr(args, "no_cache", False) and "equinox" not in sys.modules:
+        os.environ.setdefault("EQX_ON_ERROR", "nan")
     import jax
 
+    return _configure(jax, args)
+
+
+def _configure(jax, args):
     jax.config.update("jax_enable_x64", True)
     if not getattr(args, "no_cache", False):
         d = cache_dir()
@@ -159,8 +229,56 @@ def compiling(what: str):
     """``compiling <what> ...`` then its duration (compilation or cache load)."""
     print(f"compiling {what} ...", end="", flush=True)
     t0 = time.perf_counter()
-    yield
+    try:
+        yield
+    except BaseException:
+        print(" stopped", flush=True)  # end the line: an error message follows on its own
+        raise
     print(f" ({time.perf_counter() - t0:.1f} s)", flush=True)
+
+
+_COMPILED = {}
+
+
+def compiled_run(fn, *args, repeat: int = 1, key=None, what: str | None = None):
+    """Compile ``eqx.filter_jit(fn)`` for ``args`` ahead of time, then run it ``repeat`` times.
+
+    Returns ``(result, compile_time, run_time)`` in seconds: the run time is the median
+    over the repeats, results blocked on. ``what``: print ``compiling <what> ... (N s)``.
+    With a hashable ``key`` (naming ``fn`` and its static settings) the executable is
+    kept for this process and reused for arguments of the same structure and shapes
+    (``compile_time`` is then 0).
+    """
+    import statistics
+
+    import equinox as eqx
+    import jax
+
+    compiled = None
+    if key is not None:
+        leaves, treedef = jax.tree_util.tree_flatten(eqx.filter(args, eqx.is_array))
+        key = (key, treedef, tuple((x.shape, x.dtype) for x in leaves))
+        compiled = _COMPILED.get(key)
+    t0 = time.perf_counter()
+    if compiled is None:
+        with compiling(what) if what else contextlib.nullcontext():
+            compiled = eqx.filter_jit(fn).lower(*args).compile()
+        if key is not None:
+            _COMPILED[key] = compiled
+    compile_time = time.perf_counter() - t0
+    times = []
+    for _ in range(max(1, int(repeat))):
+        t1 = time.perf_counter()
+        out = jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t1)
+    return out, compile_time, statistics.median(times)
+
+
+def progress(total: int, desc: str, unit: str = "it", disable: bool = False):
+    """A tqdm bar on stderr for a loop the user waits on (``disable``: none)."""
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit=unit, disable=disable, dynamic_ncols=True)
 
 
 # ---------------------------------------------------------------- numbers
