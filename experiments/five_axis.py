@@ -2,24 +2,27 @@
 
 10 pieces (paper arm), 6 proximal fast / 4 distal slow, tip load 10 N, Kp = 10,
 Kd = 2, xi^d = [0, pi/3, pi, 0.85, 0.5, pi/4] on every piece (the arm curls about a
-full turn), from the straight rod at rest. Same execution and figures as
-``experiments.two_axis``.
+full turn), from the straight rod at rest (experiments/paper.py). Same options,
+rows and figures as ``experiments.two_axis``.
+
+    python -m experiments.five_axis --quick
+    python -m experiments.five_axis --controller pd --json out/five_axis/pd.json
 """
 
 from __future__ import annotations
 
-import math
+from experiments import paper, two_axis
 
-from experiments import two_axis
-
-STRAIN = (0.0, math.pi / 3, math.pi, 0.85, 0.5, math.pi / 4)
-CONFIG = dict(pieces=10, fast=6, kp=10.0, kd=2.0, strain=STRAIN, t1=10.0, h_fast=0.01,
-              slow_every=10)
+CONFIG = paper.EXPERIMENT_2
+#: --quick: the same arm, gains and horizon, h_f = 0.02 s, h_s = 0.1 s, full plant only.
 QUICK = dict(CONFIG, h_fast=0.02, slow_every=5)
+QUICK_COST = ("the full plant only, h_f = 0.02 s; about 2.5 min on a busy 2-core CPU the "
+              "first time (mostly compilation), under 40 s with the compilation cache")
 
 
 def main(argv=None):
-    return two_axis.main(argv, name="five_axis", config=CONFIG, quick=QUICK, doc=__doc__)
+    return two_axis.main(argv, name="five_axis", config=CONFIG, quick=QUICK, doc=__doc__,
+                         quick_cost=QUICK_COST)
 
 
 if __name__ == "__main__":
