@@ -280,15 +280,18 @@ def gain_heatmaps(results, kp, kd, path, *, panels=(("settling_time", "settling 
     controller name to ``{key: (len(kp) * len(kd),) values, "status": ...}``.
 
     Every cell is written: its value, ``never`` (ran but did not settle in the
-    horizon) or ``failed`` (the integrator failed, ``status != 0``), on a grey hatched
-    background; a panel with no finite value says so instead of a colour bar.
+    horizon) or ``failed`` (the integrator failed, ``status != 0``) in black on light
+    grey; a panel with no finite value says so instead of a colour bar.
     ``gain_labels``: ``{name: (kd axis label, kp axis label)}``; ``caption``: a line
     above the panels (e.g. what ``never`` means here).
     """
     from matplotlib.colors import LogNorm
 
+    import textwrap
+
     names = list(results)
-    fig, axes = _figure(len(panels), len(names), figsize=(4.9 * len(names), 3.7 * len(panels)),
+    width = max(5.5, 4.9 * len(names))
+    fig, axes = _figure(len(panels), len(names), figsize=(width, 3.7 * len(panels)),
                         squeeze=False)
     shape = (len(kp), len(kd))
     for j, name in enumerate(names):
@@ -298,10 +301,9 @@ def gain_heatmaps(results, kp, kd, path, *, panels=(("settling_time", "settling 
             ax = axes[i, j]
             z = np.asarray(r[key], float).reshape(shape)
             ok = np.isfinite(z)
-            ax.set_facecolor("0.85")
-            ax.pcolormesh(np.arange(len(kd) + 1), np.arange(len(kp) + 1),
-                          np.ma.masked_array(np.ones_like(z), ok), shading="flat", cmap="Greys",
-                          vmin=0, vmax=4, hatch="///", edgecolor="0.6", lw=0)
+            ax.set_facecolor("0.85")  # cells without a value: light grey, black text
+            ax.set_xlim(0, len(kd))
+            ax.set_ylim(0, len(kp))
             if ok.any():
                 positive = z[ok] > 0
                 norm = (LogNorm(z[ok].min(), z[ok].max())
@@ -309,7 +311,8 @@ def gain_heatmaps(results, kp, kd, path, *, panels=(("settling_time", "settling 
                 im = ax.pcolormesh(np.arange(len(kd) + 1), np.arange(len(kp) + 1),
                                    np.ma.masked_invalid(z), shading="flat", cmap="viridis",
                                    norm=norm)
-                fig.colorbar(im, ax=ax, label=label)
+                if np.ptp(z[ok]) > 0:  # one value everywhere: a colour bar would mean nothing
+                    fig.colorbar(im, ax=ax, label=label)
             else:
                 empty = "all members failed" if np.all(status != 0) else "no member settled"
             for (yi, xi), v in np.ndenumerate(z):
@@ -328,5 +331,5 @@ def gain_heatmaps(results, kp, kd, path, *, panels=(("settling_time", "settling 
             ax.set_title(f"{name.upper()}: {label}" + ("" if ok.any() else f": {empty}"),
                          fontsize=10)
     if caption:
-        fig.suptitle(caption, fontsize=9)
+        fig.suptitle("\n".join(textwrap.wrap(caption, int(13 * width))), fontsize=9)
     return _save(fig, path)
