@@ -1,4 +1,4 @@
-"""Batch gain sweeps (Kp x Kd grids) for the SPT and PD controllers, with heatmaps.
+"""Batch gain sweeps (Kp x Kd grids) of the closed loop, with heatmaps.
 
     python -m experiments.sweep_gains --quick
     python -m experiments.sweep_gains --controller spt --kp 1 100 8 --kd 0.1 10 8 --chunk-size 16
@@ -6,185 +6,215 @@
     # several processes (any launcher; one line per process):
     python -m experiments.sweep_gains --quick --coordinator 127.0.0.1:12355 --num-processes 2 --process-id 0
 
-Each member is one closed-loop run on the paper's arm (experiment 1's set point
-and partition by default). Finished chunks are written to ``--out``/sweep_<controller>
-and a re-run resumes from them. See docs/sweeps.md.
+Each member is one closed-loop run on the paper's arm (experiment 1's set point,
+partition and horizon by default, experiments/paper.py) with its own Kp and Kd.
+Finished chunks are written to --out/sweep_<controller> and a re-run resumes from
+them. Rows (--json): controller, kp, kd, status, settling_time (2 % band, >= 2 s
+dwell), final_error, cost, peak_torque, steps. Figure: --out/sweep_heatmaps.png.
+See docs/sweeps.md and docs/results.md.
 """
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
 
-from experiments import _common
+from experiments import cli, paper, records
+
+CONFIG = paper.EXPERIMENT_1
+#: What --quick costs (2-core CPU shared with other work).
+QUICK_COST = ("SPT only, 3 x 3 grid, 8 s horizon: about 1 min the first time on a busy 2-core "
+              "CPU (mostly compiling the batched closed loop), about 30 s with the compilation "
+              "cache; finished chunks in --out are reused. With --controller both the PD "
+              "sweep adds about 3 min (a stiff continuous loop: ~5 steps per period)")
 
 
 def _parse(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m experiments.sweep_gains", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--controller", choices=["spt", "pd", "both"], default="both")
-    ap.add_argument("--pieces", type=int, default=6)
-    ap.add_argument("--fast", type=int, default=4, help="proximal fast pieces (SPT)")
+    from experiments import controllers
+
+    ap = cli.parser("experiments.sweep_gains", __doc__, quick=QUICK_COST)
+    names = sorted(controllers.CONTROLLERS)
+    ap.add_argument("--controller", nargs="+", choices=names + ["both"], default=None,
+                    help="controllers to sweep (both = spt pd; default both, --quick spt)")
+    ap.add_argument("--pieces", type=cli.positive_int, default=CONFIG["pieces"],
+                    help="pieces (default %(default)s)")
+    ap.add_argument("--fast", type=cli.positive_int, default=CONFIG["fast"],
+                    help="proximal fast pieces of the SPT partition, 1..pieces-1 "
+                         "(default %(default)s)")
     ap.add_argument("--kp", type=float, nargs=3, metavar=("LO", "HI", "N"), default=None,
-                    help="log-spaced Kp axis (default 1 100 6; --quick: 2 20 3)")
+                    help="log-spaced Kp axis (default 1 100 6; --quick 2 20 3)")
     ap.add_argument("--kd", type=float, nargs=3, metavar=("LO", "HI", "N"), default=None,
-                    help="log-spaced Kd axis (default 0.1 10 6; --quick: 0.2 2 3)")
-    ap.add_argument("--t1", type=float, default=None, help="horizon, s (default 10; --quick 8)")
-    ap.add_argument("--h-fast", type=float, default=0.01, help="fast period / PD recording period, s")
-    ap.add_argument("--slow-every", type=int, default=10, help="slow period in fast periods")
-    ap.add_argument("--rtol", type=float, default=1e-6)
-    ap.add_argument("--atol", type=float, default=1e-8)
-    ap.add_argument("--max-steps", type=int, default=4096, help="integrator steps per period")
-    ap.add_argument("--band", type=float, default=0.02, help="settling band (fraction)")
-    ap.add_argument("--chunk-size", type=int, default=None, help="members per chunk (default all)")
-    ap.add_argument("--quick", action="store_true", help="3 x 3 grid, 8 s horizon (CI)")
-    ap.add_argument("--out", default="out/sweep_gains", help="folder for chunks and figures")
-    ap.add_argument("--json", default=None, help="write members and timings here")
-    ap.add_argument("--no-progress", action="store_true")
-    ap.add_argument("--coordinator", default=None, help="HOST:PORT for jax.distributed")
-    ap.add_argument("--num-processes", type=int, default=None)
-    ap.add_argument("--process-id", type=int, default=None)
+                    help="log-spaced Kd axis (default 0.1 10 6; --quick 0.2 2 3)")
+    ap.add_argument("--strain", type=cli.finite, nargs=6, default=None,
+                    metavar=("KX", "KY", "KZ", "EX", "EY", "EZ"),
+                    help="set point on every piece (default experiment 1's)")
+    ap.add_argument("--t1", type=cli.positive, default=None, metavar="S",
+                    help="horizon, s (default 10; --quick 8)")
+    ap.add_argument("--h-fast", type=cli.positive, default=CONFIG["h_fast"], metavar="S",
+                    help="fast period / PD recording period, s (default %(default)s)")
+    ap.add_argument("--slow-every", type=cli.positive_int, default=CONFIG["slow_every"],
+                    metavar="M", help="slow period in fast periods (default %(default)s)")
+    ap.add_argument("--rtol", type=cli.positive, default=1e-6)
+    ap.add_argument("--atol", type=cli.positive, default=1e-8)
+    ap.add_argument("--max-steps", type=cli.positive_int, default=4096,
+                    help="integrator steps per period")
+    ap.add_argument("--band", type=cli.fraction, default=records.SETTLING_BAND,
+                    help="settling band, fraction of the initial error (default %(default)s)")
+    ap.add_argument("--chunk-size", type=cli.positive_int, default=None,
+                    help="members per chunk (default 4 per device)")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ap.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                    help="jax.distributed coordinator (several processes)")
+    ap.add_argument("--num-processes", type=cli.positive_int, default=None)
+    ap.add_argument("--process-id", type=cli.nonnegative_int, default=None)
     a = ap.parse_args(argv)
     if a.kp is None:
         a.kp = [2.0, 20.0, 3] if a.quick else [1.0, 100.0, 6]
     if a.kd is None:
         a.kd = [0.2, 2.0, 3] if a.quick else [0.1, 10.0, 6]
     if a.t1 is None:
-        a.t1 = 8.0 if a.quick else 10.0
+        a.t1 = 8.0 if a.quick else CONFIG["t1"]
     for name in ("kp", "kd"):
         lo, hi, n = getattr(a, name)
-        if not (lo > 0 and hi >= lo and n >= 1 and n == int(n)):
+        if not (lo > 0 and hi >= lo and n >= 1 and n == int(n) and hi < float("inf")):
             ap.error(f"--{name} needs 0 < LO <= HI and an integer N >= 1, got {lo} {hi} {n}")
+    a.controllers = []
+    for name in a.controller or (["spt"] if a.quick else ["both"]):
+        for c in (["spt", "pd"] if name == "both" else [name]):
+            if c not in a.controllers:
+                a.controllers.append(c)
+    a.strain = tuple(a.strain) if a.strain is not None else CONFIG["strain"]
+    cli.check_fast(a.pieces, a.fast)
+    cli.check_schedule(a.t1, a.h_fast, a.slow_every)
+    if a.coordinator and (a.num_processes is None or a.process_id is None):
+        ap.error("--coordinator needs --num-processes and --process-id")
+    if a.process_id is not None and a.num_processes is not None \
+            and a.process_id >= a.num_processes:
+        ap.error(f"--process-id must be < --num-processes = {a.num_processes}, "
+                 f"got {a.process_id}")
     return a
 
 
 def member_function(controller: str, arm, partition, reference, a):
-    """``{"kp", "kd"} -> metrics`` of one closed-loop run (pure JAX, never raises)."""
+    """``{"kp", "kd"} -> metrics`` of one closed-loop run (pure JAX, never raises).
+
+    ``a``: ``t1``, ``h_fast``, ``slow_every``, ``rtol``, ``atol``, ``max_steps``,
+    ``band`` (and optionally ``min_dwell``); the controller comes from
+    ``experiments.controllers`` with the member's gains.
+    """
     import jax.numpy as jnp
 
+    import soro_spt
+    from experiments import controllers
     from soro_spt import measures
-    from soro_spt.control import FastBackstepping, PDController, SPTController
-    from soro_spt.simulate import simulate_pd, simulate_spt
     from soro_spt.tune import DEFAULT_COST_WEIGHTS
 
+    min_dwell = getattr(a, "min_dwell", records.SETTLING_MIN_DWELL)
+    config = {"pieces": arm.num_pieces, "kp": 1.0, "kd": 1.0}
+
     def run(m):
-        if controller == "spt":
-            c = SPTController(partition, FastBackstepping(m["kp"], m["kd"]))
-            sol = simulate_spt(arm, c, reference, t1=a.t1, h_fast=a.h_fast,
-                               slow_every=a.slow_every, rtol=a.rtol, atol=a.atol,
-                               max_steps=a.max_steps, throw=False)
-        else:
-            sol = simulate_pd(arm, PDController(m["kp"], m["kd"]), reference, t1=a.t1,
-                              dt=a.h_fast, rtol=a.rtol, atol=a.atol, max_steps=a.max_steps,
-                              throw=False)
-        ok = sol.status == 0
-        nan = jnp.nan
-        return {
-            "settling_time": jnp.where(ok, measures.settling_time(sol, reference, a.band), nan),
-            "final_error": jnp.where(ok, measures.final_error(sol, reference), nan),
-            "cost": jnp.where(ok, measures.cost(sol, reference, **DEFAULT_COST_WEIGHTS), nan),
-            "max_u": jnp.where(ok, jnp.max(jnp.abs(sol.u)), nan),
-            "steps": jnp.sum(sol.num_steps),
-            "status": sol.status,
-        }
+        c = controllers.make(controller, config, partition, kp=m["kp"], kd=m["kd"])
+        two_rate = getattr(c, "partition", None) is not None
+        sol = soro_spt.simulate(arm, c, reference, t1=a.t1, h_fast=a.h_fast,
+                                slow_every=a.slow_every if two_rate else 1, rtol=a.rtol,
+                                atol=a.atol, max_steps=a.max_steps, throw=False)
+        out = records.metrics(sol, reference, a.band, min_dwell)
+        out.update(cost=measures.cost(sol, reference, **DEFAULT_COST_WEIGHTS),
+                   steps=jnp.sum(sol.num_steps), status=sol.status)
+        return out
 
     return run
 
 
-def heatmaps(results, kp, kd, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    names = list(results)
-    fig, axes = plt.subplots(2, len(names), figsize=(4.6 * len(names), 7.2), squeeze=False)
-    for j, name in enumerate(names):
-        r = results[name]
-        for i, (key, label) in enumerate([("settling_time", "settling time (s)"),
-                                          ("cost", "cost J")]):
-            ax = axes[i, j]
-            z = np.asarray(r[key], float).reshape(len(kp), len(kd))
-            im = ax.pcolormesh(np.arange(len(kd) + 1), np.arange(len(kp) + 1),
-                               np.ma.masked_invalid(z), shading="flat", cmap="viridis")
-            ax.set_xticks(np.arange(len(kd)) + 0.5, [f"{v:.3g}" for v in kd])
-            ax.set_yticks(np.arange(len(kp)) + 0.5, [f"{v:.3g}" for v in kp])
-            ax.set_xlabel("Kd")
-            ax.set_ylabel("Kp")
-            ax.set_title(f"{name.upper()}: {label}")
-            for (yi, xi), v in np.ndenumerate(z):
-                ax.text(xi + 0.5, yi + 0.5, "never" if not np.isfinite(v) else f"{v:.3g}",
-                        ha="center", va="center", color="w", fontsize=7)
-            fig.colorbar(im, ax=ax)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+#: Heatmap axis labels: the SPT fast-layer gains are dimensionless (Kd^-1 Kp sets the
+#: fast decay rate); the PD gains act on generalised forces.
+GAIN_LABELS = {"spt": ("Kd (1)", "Kp (1)"),
+               "pd": ("Kd (generalised force s per strain)", "Kp (generalised force per strain)")}
 
 
 def main(argv=None):
-    a = _parse(argv)
-    import jax
+    return cli.main(_main, argv)
 
+
+def _main(argv):
+    a = _parse(argv)
+    cli.check_writable(json_path=a.json, folders=(a.out,))
+    jax = cli.start_jax(a)
     if a.coordinator:
         jax.distributed.initialize(coordinator_address=a.coordinator,
                                    num_processes=a.num_processes, process_id=a.process_id)
-    jax.config.update("jax_enable_x64", True)
     import numpy as np
 
-    import soro_spt
-    from soro_spt.control import SetPoint
-    from soro_spt.partition import Partition
+    from experiments import controllers
     from soro_spt.sweep import grid, sweep
     from soro_spt.tune import DEFAULT_COST_WEIGHTS
 
-    arm = soro_spt.paper_arm(a.pieces)
-    partition = Partition.proximal(a.pieces, a.fast)
-    reference = SetPoint.uniform(a.pieces, [0.0, 0.0, 0.0, 1.0, 0.5, 0.0])
+    cfg = dict(CONFIG, pieces=a.pieces, fast=a.fast, strain=a.strain)
+    arm, partition, reference = paper.setup(cfg)
     kp = np.geomspace(a.kp[0], a.kp[1], int(a.kp[2]))
     kd = np.geomspace(a.kd[0], a.kd[1], int(a.kd[2]))
     params = grid(kp=kp, kd=kd)
-    controllers = ["spt", "pd"] if a.controller == "both" else [a.controller]
+    for name in a.controllers:  # bad gains fail here, before anything compiles
+        controllers.make(name, cfg, partition, kp=kp[0], kd=kd[0])
+        controllers.make(name, cfg, partition, kp=kp[-1], kd=kd[-1])
     lead = jax.process_index() == 0
-    results, members, timings = {}, [], {}
+    results, rows, timings = {}, [], {}
+    settings = {"arm": "paper", "pieces": a.pieces, "fast": a.fast, "strain": list(a.strain),
+                "t1": a.t1, "h_fast": a.h_fast, "slow_every": a.slow_every, "rtol": a.rtol,
+                "atol": a.atol, "max_steps": a.max_steps, "band": a.band,
+                "min_dwell": records.SETTLING_MIN_DWELL, "cost": DEFAULT_COST_WEIGHTS,
+                "outputs": "settling_time final_error peak_torque cost steps status"}
     t_all = time.perf_counter()
-    for name in controllers:
-        meta = {"controller": name, "arm": "paper", "pieces": a.pieces, "fast": a.fast,
-                "reference": [0, 0, 0, 1, 0.5, 0], "t1": a.t1, "h_fast": a.h_fast,
-                "slow_every": a.slow_every, "rtol": a.rtol, "atol": a.atol,
-                "max_steps": a.max_steps, "band": a.band, "cost": DEFAULT_COST_WEIGHTS}
+    for name in a.controllers:
+        fn = member_function(name, arm, partition, reference, a)
         t0 = time.perf_counter()
-        res = sweep(member_function(name, arm, partition, reference, a), params,
-                    out_dir=os.path.join(a.out, f"sweep_{name}"), chunk_size=a.chunk_size,
-                    metadata=meta, progress=not a.no_progress)
+        if lead:
+            print(f"{name.upper()}: {len(params['kp'])} members (compiling one batched closed "
+                  f"loop, then one bar step per chunk)", flush=True)
+        res = sweep(fn, params, out_dir=os.path.join(a.out, f"sweep_{name}"),
+                    chunk_size=a.chunk_size, metadata=dict(settings, controller=name),
+                    progress=not a.no_progress)
         timings[name] = {"wall_time": time.perf_counter() - t0, **res.info}
         results[name] = res
         for i in range(len(params["kp"])):
-            members.append({
-                "controller": name, "kp": float(params["kp"][i]), "kd": float(params["kd"][i]),
-                **{k: (None if not np.isfinite(res[k][i]) else float(res[k][i]))
-                   for k in ("settling_time", "final_error", "cost", "max_u")},
-                "steps": int(res["steps"][i]), "status": int(res["status"][i]),
-            })
+            rows.append({"controller": name, "kp": params["kp"][i], "kd": params["kd"][i],
+                         "status": int(res["status"][i]),
+                         **{k: res[k][i] for k in ("settling_time", "final_error", "cost",
+                                                   "peak_torque")},
+                         "steps": int(res["steps"][i])})
     wall = time.perf_counter() - t_all
-    if lead:
-        os.makedirs(a.out, exist_ok=True)
-        fig = os.path.join(a.out, "sweep_heatmaps.png")
-        heatmaps(results, kp, kd, fig)
-        print(f"{'ctrl':4} {'Kp':>8} {'Kd':>8} {'settle s':>9} {'final err':>10} {'cost':>10} status")
-        for m in members:
-            fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
-            print(f"{m['controller']:4} {m['kp']:8.3g} {m['kd']:8.3g} "
-                  f"{fmt(m['settling_time'], '9.3f')} {fmt(m['final_error'], '10.2e')} "
-                  f"{fmt(m['cost'], '10.4g')} {m['status']}")
-        print(f"devices: {len(jax.devices())} ({jax.devices()[0].platform}), processes: "
-              f"{jax.process_count()}, wall time {wall:.1f} s; figure {fig}")
-        _common.write_json(a.json, {
-            "members": members, "devices": [str(d) for d in jax.devices()],
-            "processes": jax.process_count(), "wall_time": wall,
-            "timings": timings, "kp": kp.tolist(), "kd": kd.tolist()})
-    return members
+    if not lead:
+        return rows
+    rows = records.clean(rows)
+    print(cli.table(rows, [("controller", "ctrl"), ("kp", "Kp"), ("kd", "Kd"),
+                           ("status", "status"), ("settling_time", "settling (s)"),
+                           ("final_error", "final error"), ("cost", "cost J"),
+                           ("peak_torque", "peak |u|"), ("steps", "steps")]))
+    print("settling '-': not inside the band for the last 2 s of the horizon (or failed: "
+          "status != 0)")
+    figs = []
+    if not a.no_figures:
+        from soro_spt import plotting
+
+        figs.append(plotting.gain_heatmaps(
+            results, kp, kd, os.path.join(a.out, "sweep_heatmaps.png"),
+            gain_labels={n: GAIN_LABELS.get(n, ("Kd", "Kp")) for n in results},
+            caption=f"never: not settled within the {a.t1:g} s horizon ({a.band:.0%} band, "
+                    f"{records.SETTLING_MIN_DWELL:g} s dwell); failed: the integrator stopped "
+                    f"(status != 0)"))
+        print("figure:", figs[0])
+    print(f"devices: {len(jax.devices())} ({jax.devices()[0].platform}), processes: "
+          f"{jax.process_count()}, wall time {cli.fmt(wall)} s")
+    records.write_json(a.json, experiment="sweep_gains",
+                       command=records.command_line("experiments.sweep_gains", argv),
+                       config=dict(settings, controllers=a.controllers, kp_axis=kp, kd_axis=kd,
+                                   chunk_size=a.chunk_size),
+                       rows=rows, devices=[str(d) for d in jax.devices()],
+                       processes=jax.process_count(), wall_time=wall, timings=timings,
+                       figures=figs)
+    if a.json:
+        print("json:", a.json)
+    return rows
 
 
 if __name__ == "__main__":

@@ -2,165 +2,267 @@
 
     python -m experiments.tune_gains --quick
     python -m experiments.tune_gains --steps 40 --json out/tune_gains/tune.json
+    python -m experiments.tune_gains --sweep-json out/sweep_gains/sweep.json
 
 Starts from the paper's experiment-1 gains (fast Kp = 5, Kd = 0.5; slow law of
-Thm 3, tau = 1) and minimises J = int e^T Q e + e_dot^T R e_dot + r u^T u dt
+Thm 3, tau = 1 s) and minimises J = int e^T Q e + e_dot^T R e_dot + r u^T u dt
 (soro_spt.tune.DEFAULT_COST_WEIGHTS) over the fast Kp, Kd and the slow time
-scale tau. Compares the tuned loop with the paper's gains and, when a sweep
-JSON is given (--sweep-json, from experiments.sweep_gains), with the best grid
-point. See docs/tuning.md.
+scale tau. Rows (--json): the paper's gains, the tuned gains and, with
+--sweep-json (from experiments.sweep_gains), the sweep's best SPT grid point, each
+with cost, settling time (2 % band, >= 2 s dwell), final error and status; the
+iterations separately. Figure: --out/tune_gains.png. See docs/tuning.md.
 """
 
 from __future__ import annotations
 
-import argparse
+import contextlib
 import json
 import os
 import time
 
-from experiments import _common
+from experiments import cli, paper, records
+
+CONFIG = paper.EXPERIMENT_1
+#: The defaults: experiment 1 (6 pieces, 4 fast, 10 s, h_f = 0.01 s, h_s = 0.1 s), 30 steps.
+DEFAULTS = dict(pieces=CONFIG["pieces"], fast=CONFIG["fast"], t1=CONFIG["t1"],
+                h_fast=CONFIG["h_fast"], slow_every=CONFIG["slow_every"], steps=30)
+#: --quick: a 3-piece arm (2 fast), 2 s horizon at h_f = 0.02 s, 3 Adam steps.
+QUICK = dict(pieces=3, fast=2, t1=2.0, h_fast=0.02, slow_every=5, steps=3)
+QUICK_COST = ("3 pieces (2 fast), 2 s horizon, h_f = 0.02 s, 3 Adam steps: about 1.5 min the "
+              "first time on a busy 2-core CPU (compiling the reverse-mode closed loop), "
+              "about 30 s with the compilation cache")
+PAPER_GAINS = {"kp": CONFIG["kp"], "kd": CONFIG["kd"], "tau": 1.0}
 
 
 def _parse(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m experiments.tune_gains", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--pieces", type=int, default=6)
-    ap.add_argument("--fast", type=int, default=4)
-    ap.add_argument("--t1", type=float, default=None, help="horizon, s (default 10; --quick 6)")
-    ap.add_argument("--steps", type=int, default=None, help="Adam iterations (default 30; --quick 4)")
-    ap.add_argument("--lr", type=float, default=0.1, help="Adam step in log-gain space")
+    ap = cli.parser("experiments.tune_gains", __doc__, quick=QUICK_COST)
+    ap.add_argument("--pieces", type=cli.positive_int, default=None,
+                    help="pieces (default 6; --quick 3)")
+    ap.add_argument("--fast", type=cli.positive_int, default=None,
+                    help="proximal fast pieces, 1..pieces-1 (default 4; --quick 2)")
+    ap.add_argument("--t1", type=cli.positive, default=None, metavar="S",
+                    help="horizon, s (default 10; --quick 2)")
+    ap.add_argument("--steps", type=cli.positive_int, default=None,
+                    help="Adam iterations (default 30; --quick 3)")
+    ap.add_argument("--lr", type=cli.positive, default=0.1,
+                    help="Adam step in log-gain space (default %(default)s)")
     ap.add_argument("--tune", nargs="+", default=["kp", "kd", "tau"],
                     choices=["kp", "kd", "tau"], help="which gains to tune")
-    ap.add_argument("--h-fast", type=float, default=0.01)
-    ap.add_argument("--slow-every", type=int, default=10)
-    ap.add_argument("--rtol", type=float, default=1e-8)
-    ap.add_argument("--atol", type=float, default=1e-10)
-    ap.add_argument("--max-steps", type=int, default=16,
+    ap.add_argument("--strain", type=cli.finite, nargs=6, default=None,
+                    metavar=("KX", "KY", "KZ", "EX", "EY", "EZ"),
+                    help="set point on every piece (default experiment 1's)")
+    ap.add_argument("--h-fast", type=cli.positive, default=None, metavar="S",
+                    help="fast period, s (default 0.01; --quick 0.02)")
+    ap.add_argument("--slow-every", type=cli.positive_int, default=None, metavar="M",
+                    help="slow period in fast periods (default 10; --quick 5)")
+    ap.add_argument("--rtol", type=cli.positive, default=1e-8)
+    ap.add_argument("--atol", type=cli.positive, default=1e-10)
+    ap.add_argument("--max-steps", type=cli.positive_int, default=16,
                     help="integrator steps per fast period (also the size of the "
                          "reverse-mode checkpointing: small keeps gradients cheap)")
-    ap.add_argument("--quick", action="store_true", help="short horizon, few iterations (CI)")
-    ap.add_argument("--out", default="out/tune_gains")
-    ap.add_argument("--json", default=None)
-    ap.add_argument("--sweep-json", default=None,
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ap.add_argument("--sweep-json", default=None, metavar="PATH",
                     help="experiments.sweep_gains JSON to compare with its best SPT grid point")
     a = ap.parse_args(argv)
-    a.t1 = a.t1 if a.t1 is not None else (6.0 if a.quick else 10.0)
-    a.steps = a.steps if a.steps is not None else (4 if a.quick else 30)
-    if a.steps < 1:
-        ap.error(f"--steps must be >= 1, got {a.steps}")
+    base = QUICK if a.quick else DEFAULTS
+    for key, value in base.items():
+        if getattr(a, key) is None:
+            setattr(a, key, value)
+    a.strain = tuple(a.strain) if a.strain is not None else CONFIG["strain"]
+    cli.check_fast(a.pieces, a.fast)
+    cli.check_schedule(a.t1, a.h_fast, a.slow_every)
+    a.best = best_grid_point(a.sweep_json) if a.sweep_json else None
     return a
 
 
-PAPER_GAINS = {"kp": 5.0, "kd": 0.5, "tau": 1.0}
+def best_grid_point(path):
+    """The SPT row of lowest cost in an ``experiments.sweep_gains`` JSON (``CliError``
+    if it cannot be read)."""
+    try:
+        with open(path) as f:
+            rows = json.load(f)["rows"]
+    except OSError as err:
+        raise cli.CliError(f"--sweep-json: cannot read {path!r}: {err.strerror or err}") from None
+    except (ValueError, KeyError, TypeError):
+        raise cli.CliError(f"--sweep-json: {path!r} is not an experiments.sweep_gains JSON "
+                           f"(no 'rows')") from None
+    spt = [r for r in rows if r.get("controller") == "spt" and r.get("cost") is not None]
+    return min(spt, key=lambda r: r["cost"]) if spt else None
 
 
 def closed_loop(a):
-    """``gains -> Solution`` of experiment 1 under the multi-rate SPT law."""
+    """``gains -> Solution`` of experiment 1 under the multi-rate SPT law, and the
+    reference. ``a``: ``pieces``, ``fast``, ``t1``, ``h_fast``, ``slow_every``, ``rtol``,
+    ``atol``, ``max_steps`` (and optionally ``strain``)."""
     import soro_spt
-    from soro_spt.control import FastBackstepping, SetPoint, SlowBackstepping, SPTController
-    from soro_spt.partition import Partition
-    from soro_spt.simulate import simulate_spt
 
-    arm = soro_spt.paper_arm(a.pieces)
-    partition = Partition.proximal(a.pieces, a.fast)
-    reference = SetPoint.uniform(a.pieces, [0.0, 0.0, 0.0, 1.0, 0.5, 0.0])
+    cfg = dict(CONFIG, pieces=a.pieces, fast=a.fast,
+               strain=getattr(a, "strain", CONFIG["strain"]))
+    arm, partition, reference = paper.setup(cfg)
 
     def run(g):
         g = {**PAPER_GAINS, **g}
-        c = SPTController(partition, FastBackstepping(g["kp"], g["kd"]),
-                          SlowBackstepping(tau=g["tau"]))
-        return simulate_spt(arm, c, reference, t1=a.t1, h_fast=a.h_fast,
-                            slow_every=a.slow_every, rtol=a.rtol, atol=a.atol,
-                            max_steps=a.max_steps, throw=False)
+        c = soro_spt.SPTController(partition, soro_spt.FastBackstepping(g["kp"], g["kd"]),
+                                   soro_spt.SlowBackstepping(tau=g["tau"]))
+        return soro_spt.simulate(arm, c, reference, t1=a.t1, h_fast=a.h_fast,
+                                 slow_every=a.slow_every, rtol=a.rtol, atol=a.atol,
+                                 max_steps=a.max_steps, throw=False)
 
     return run, reference
 
 
+def _log_if_wide(ax, values):
+    """A log y axis when the positive values span more than a decade."""
+    import numpy as np
+
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if v.size and v.min() > 0 and v.max() > 10 * v.min():
+        ax.set_yscale("log")
+
+
+def figure(res, path):
+    """Cost, fast gains (dimensionless) and slow time scale (s) against the iteration."""
+    import numpy as np
+
+    from soro_spt import plotting
+
+    plt = plotting._plt()
+    fast = [k for k in ("kp", "kd") if k in res.gains]
+    panels = 1 + bool(fast) + ("tau" in res.gains)
+    fig, axes = plt.subplots(1, panels, figsize=(4.4 * panels, 3.8), layout="constrained",
+                             squeeze=False)
+    axes = axes[0]
+    it = np.arange(len(res.costs))
+    best = int(np.nanargmin(res.costs)) if np.any(np.isfinite(res.costs)) else None
+    axes[0].plot(it, res.costs, "o-")
+    _log_if_wide(axes[0], res.costs)
+    if best is not None:
+        axes[0].plot(best, res.costs[best], "*", ms=14, color="tab:red", label="lowest J (kept)")
+        axes[0].legend(fontsize=8)
+    axes[0].set_ylabel("cost J (strain$^2$ s)")
+    axes[0].set_title("closed-loop cost", fontsize=10)
+    k = 1
+    if fast:
+        for name in fast:
+            axes[k].plot(it, res.gains[name], "o-", label={"kp": "Kp", "kd": "Kd"}[name])
+        _log_if_wide(axes[k], np.concatenate([res.gains[name] for name in fast]))
+        axes[k].set_ylabel("fast-layer gain (1)")
+        axes[k].set_title("fast gains Kp, Kd", fontsize=10)
+        axes[k].legend(fontsize=8)
+        k += 1
+    if "tau" in res.gains:
+        axes[k].plot(it, res.gains["tau"], "o-", color="tab:green")
+        axes[k].set_ylabel(r"$\tau$ (s)")
+        axes[k].set_title(r"slow time scale $\tau$", fontsize=10)
+    for ax in axes:
+        ax.set_xlabel("Adam iteration")
+        ax.grid(alpha=0.3, which="both")
+        ax.set_xticks(it)
+    return plotting._save(fig, path)
+
+
 def main(argv=None):
+    return cli.main(_main, argv)
+
+
+def _main(argv):
     a = _parse(argv)
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
+    cli.check_writable(json_path=a.json, folders=() if a.no_figures else (a.out,))
+    jax = cli.start_jax(a)
     import jax.numpy as jnp
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
 
     from soro_spt import measures
     from soro_spt.tune import DEFAULT_COST_WEIGHTS, tune
 
     run, reference = closed_loop(a)
+    init = {k: PAPER_GAINS[k] for k in a.tune}
 
     def cost(g):
         sol = run(g)
         J = measures.cost(sol, reference, **DEFAULT_COST_WEIGHTS)
         return jnp.where(sol.status == 0, J, jnp.inf)
 
-    @jax.jit
     def report(g):
         sol = run(g)
-        return (measures.cost(sol, reference, **DEFAULT_COST_WEIGHTS),
-                measures.settling_time(sol, reference), measures.final_error(sol, reference),
-                sol.status)
-
-    def log(i, J, g):
-        gs = ", ".join(f"{k} = {float(v):.4g}" for k, v in g.items())
-        print(f"iter {i:3d}  J = {J:.6g}  ({gs})", flush=True)
+        return dict(records.metrics(sol, reference),
+                    cost=measures.cost(sol, reference, **DEFAULT_COST_WEIGHTS),
+                    status=sol.status)
 
     t0 = time.perf_counter()
-    init = {k: PAPER_GAINS[k] for k in a.tune}
-    res = tune(cost, init, steps=a.steps, learning_rate=a.lr, callback=log)
-    J0, ts0, fe0, st0 = (float(x) for x in report({k: jnp.asarray(v) for k, v in init.items()}))
-    J1, ts1, fe1, st1 = (float(x) for x in report(
-        {k: jnp.asarray(v) for k, v in res.final_gains.items()}))
-    wall = time.perf_counter() - t0
-    fmt = lambda v: "never" if not np.isfinite(v) else f"{v:.3f} s"  # noqa: E731
-    print(f"\npaper gains {init}: J = {J0:.6g}, settling {fmt(ts0)}, final error {fe0:.2e}")
-    final = {k: float(v) for k, v in res.final_gains.items()}
-    print(f"tuned gains {final}: J = {J1:.6g}, settling {fmt(ts1)}, final error {fe1:.2e}")
-    best = None
-    if a.sweep_json and os.path.exists(a.sweep_json):
-        with open(a.sweep_json) as f:
-            members = [m for m in json.load(f)["members"]
-                       if m["controller"] == "spt" and m["cost"] is not None]
-        if members:
-            best = min(members, key=lambda m: m["cost"])
-            print(f"best SPT grid point of {a.sweep_json}: Kp = {best['kp']:.4g}, "
-                  f"Kd = {best['kd']:.4g}: J = {best['cost']:.6g}, settling "
-                  f"{fmt(best['settling_time'] if best['settling_time'] is not None else np.nan)}"
-                  " (its horizon and tolerances are the sweep's)")
-    print(f"wall time {wall:.1f} s (compilation {res.compile_time:.1f} s)")
+    bar = cli.progress(a.steps + 1, "tuning", unit="iter", disable=a.no_progress)
+    first = contextlib.ExitStack()
+    first.enter_context(cli.compiling("the cost gradient (reverse mode through the closed "
+                                      "loop; the first iteration)"))
 
-    os.makedirs(a.out, exist_ok=True)
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
-    ax[0].semilogy(res.costs, "o-")
-    ax[0].set_xlabel("Adam iteration")
-    ax[0].set_ylabel("J")
-    ax[0].set_title("closed-loop cost")
-    for k, v in res.gains.items():
-        ax[1].semilogy(v, "o-", label=k)
-    ax[1].set_xlabel("Adam iteration")
-    ax[1].set_title("gains")
-    ax[1].legend()
-    fig.tight_layout()
-    path = os.path.join(a.out, "tune_gains.png")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    print(f"figure {path}")
-    nn = lambda v: None if not np.isfinite(v) else v  # noqa: E731
-    out = {
-        "initial_gains": init, "final_gains": final, "costs": [nn(float(c)) for c in res.costs],
-        "gains": {k: v.tolist() for k, v in res.gains.items()},
-        "initial_cost": nn(J0), "final_cost": nn(J1),
-        "initial_settling_time": nn(ts0), "final_settling_time": nn(ts1),
-        "initial_final_error": fe0, "final_final_error": fe1,
-        "best_grid_point": best, "wall_time": wall, "compile_time": res.compile_time,
-        "config": {k: v for k, v in vars(a).items()}, "cost_weights": DEFAULT_COST_WEIGHTS,
-    }
-    _common.write_json(a.json, out)
-    return out
+    def log(i, J, g):
+        if i == 0:
+            first.close()
+        bar.update(1)
+        bar.set_postfix_str(f"J = {cli.fmt(J)}")
+
+    try:
+        res = tune(cost, init, steps=a.steps, learning_rate=a.lr, callback=log)
+    finally:
+        first.close()
+        bar.close()
+    final = {k: float(v) for k, v in res.final_gains.items()}
+    with cli.compiling("the forward closed loop (measures of the paper's and tuned gains)"):
+        jreport = jax.jit(report).lower({k: jnp.asarray(v) for k, v in init.items()}).compile()
+    wall = time.perf_counter() - t0
+
+    def row(label, gains, measured=None):
+        m = measured if measured is not None else jreport(
+            {k: jnp.asarray(float(gains[k])) for k in a.tune})
+        m = {k: float(v) for k, v in m.items()}
+        return dict(gains=label, **{k: float(gains.get(k, PAPER_GAINS[k])) for k in PAPER_GAINS},
+                    **{k: (v if np.isfinite(v) else None) for k, v in m.items()
+                       if k != "status"}, status=int(m["status"]))
+
+    rows = [row("paper", init), row("tuned", final)]
+    if a.best is not None:
+        rows.append(dict(gains="best grid point (sweep, its own horizon and tolerances)",
+                         kp=a.best["kp"], kd=a.best["kd"], tau=PAPER_GAINS["tau"],
+                         cost=a.best["cost"], settling_time=a.best.get("settling_time"),
+                         final_error=a.best.get("final_error"),
+                         peak_torque=a.best.get("peak_torque"), status=a.best.get("status")))
+    print()
+    print(cli.table(rows, [("gains", "gains"), ("kp", "Kp"), ("kd", "Kd"), ("tau", "tau (s)"),
+                           ("cost", "cost J"), ("settling_time", "settling (s)"),
+                           ("final_error", "final error"), ("peak_torque", "peak |u|"),
+                           ("status", "status")]))
+    if rows[0]["settling_time"] is None or rows[1]["settling_time"] is None:
+        print(f"settling '-': not inside the {records.SETTLING_BAND:.0%} band for the last "
+              f"{cli.fmt(records.SETTLING_MIN_DWELL)} s of the {cli.fmt(a.t1)} s horizon "
+              f"(the slow layer needs about 8 s)")
+    print(f"wall time {cli.fmt(wall)} s (first iteration with compilation "
+          f"{cli.fmt(res.compile_time)} s)")
+    figs = []
+    if not a.no_figures:
+        figs.append(figure(res, os.path.join(a.out, "tune_gains.png")))
+        print("figure:", figs[0])
+    # dJ/dgains exists at every iterate but the last (no update is taken there).
+    iterations = [dict(iteration=i, cost=float(res.costs[i]),
+                       **{k: float(v[i]) for k, v in res.gains.items()},
+                       **{f"grad_{k}": float(v[i]) for k, v in res.grads.items() if i < len(v)})
+                  for i in range(len(res.costs))]
+    config = dict(arm="paper", pieces=a.pieces, fast=a.fast, strain=list(a.strain), t1=a.t1,
+                  h_fast=a.h_fast, slow_every=a.slow_every, rtol=a.rtol, atol=a.atol,
+                  max_steps=a.max_steps, steps=a.steps, learning_rate=a.lr, tuned=a.tune,
+                  cost_weights=DEFAULT_COST_WEIGHTS, sweep_json=a.sweep_json,
+                  settling=dict(band=records.SETTLING_BAND,
+                                min_dwell=records.SETTLING_MIN_DWELL))
+    payload = records.write_json(
+        a.json, experiment="tune_gains",
+        command=records.command_line("experiments.tune_gains", argv), config=config,
+        rows=rows, units={"grad_kp": "cost per unit Kp (dJ/dKp)",
+                          "grad_kd": "cost per unit Kd (dJ/dKd)",
+                          "grad_tau": "cost per s (dJ/dtau)"},
+        iterations=iterations, wall_time=wall, compile_time=res.compile_time, figures=figs)
+    if a.json:
+        print("json:", a.json)
+    return payload
 
 
 if __name__ == "__main__":
