@@ -1,12 +1,22 @@
-"""Shared helpers of the regulation experiments: CLI, float64, timing, JSON, run records."""
+"""Helpers still used by ``experiments.compare_pd`` and ``benchmarks.bench_sweep``.
+
+New code uses :mod:`experiments.cli` (command line, JAX start-up, compile-and-time)
+and :mod:`experiments.records` (JSON schema, measures of a run); the functions here
+delegate to them, so both follow one settling rule and one JSON encoding.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
-import time
+
+from experiments import cli, records
+
+clean = records.clean
+compiled_run = cli.compiled_run
+evaluation_weights = records.evaluation_weights
+time_to = records.time_to
 
 
 def enable_x64():
@@ -36,77 +46,6 @@ def write_json(path, payload):
         json.dump(clean(payload), f, indent=1)
 
 
-def clean(x):
-    """JSON-safe: numpy/jax scalars to Python, non-finite floats to ``None``."""
-    import numpy as np
-
-    if isinstance(x, dict):
-        return {k: clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [clean(v) for v in x]
-    if hasattr(x, "shape") and getattr(x, "shape", None) != ():
-        return clean(np.asarray(x).tolist())
-    if hasattr(x, "item"):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
-_COMPILED = {}
-
-
-def compiled_run(fn, *args, repeat=1, key=None):
-    """AOT-compile ``eqx.filter_jit(fn)`` for ``args``, then run it ``repeat`` times.
-
-    Returns ``(result, compile_time, run_time)`` in seconds (run time after compilation,
-    results blocked on; the median over the repeats). With a hashable ``key`` (naming
-    ``fn`` and its static settings) the executable is kept for this process and reused
-    for arguments of the same structure and shapes; ``compile_time`` is then 0.
-    """
-    import statistics
-
-    import equinox as eqx
-    import jax
-
-    compiled = None
-    if key is not None:
-        leaves, treedef = jax.tree_util.tree_flatten(eqx.filter(args, eqx.is_array))
-        key = (key, treedef, tuple((x.shape, x.dtype) for x in leaves))
-        compiled = _COMPILED.get(key)
-    t0 = time.perf_counter()
-    if compiled is None:
-        compiled = eqx.filter_jit(fn).lower(*args).compile()
-        if key is not None:
-            _COMPILED[key] = compiled
-    compile_time = time.perf_counter() - t0
-    times = []
-    for _ in range(max(1, int(repeat))):
-        t1 = time.perf_counter()
-        out = jax.block_until_ready(compiled(*args))
-        times.append(time.perf_counter() - t1)
-    return out, compile_time, statistics.median(times)
-
-
-def evaluation_weights(sol):
-    """Per-period cost in dynamics evaluations (sample + FSAL restart + 6 per Dopri5 step)."""
-    import numpy as np
-
-    return 2.0 + 6.0 * np.asarray(sol.num_steps, float)
-
-
-def time_to(sol, t, wall):
-    """Wall time spent before simulated time ``t``: ``wall`` times the fraction of the
-    dynamics evaluations (from the per-period step counts) spent before ``t``."""
-    import numpy as np
-
-    w = evaluation_weights(sol)
-    if t is None or not np.isfinite(t):
-        return None
-    ts = np.asarray(sol.ts)[:-1]
-    return float(wall * w[ts < t].sum() / w.sum())
-
-
 def spt_setup(pieces, fast, kp, kd, strain, **arm_overrides):
     """The paper arm, the proximal partition, the SPT controller and the set point."""
     import jax.numpy as jnp
@@ -121,29 +60,11 @@ def spt_setup(pieces, fast, kp, kd, strain, **arm_overrides):
     return arm, ctrl, SetPoint.uniform(pieces, strain)
 
 
-def run_record(sol, reference, compile_time, run_time, band=0.02, min_dwell=2.0):
-    """Numbers of one run: settling time (inside the band for at least ``min_dwell`` s
-    before the end), final error, steps, timings, wall time to settle."""
-    import numpy as np
-
-    from soro_spt import measures
-
-    ts = float(measures.settling_time(sol, reference, band, min_dwell))
-    settle = ts if np.isfinite(ts) else None
-    steps = np.asarray(sol.num_steps)
-    rec = dict(status=int(sol.status), settling_time=settle,
-               final_error=float(measures.final_error(sol, reference)),
-               horizon=float(sol.ts[-1]), periods=int(steps.size),
-               integrator_steps=int(steps.sum()),
-               max_steps_per_period=int(steps.max()),
-               compile_time=compile_time, run_time=run_time,
-               wall_time=time_to(sol, settle, run_time) if settle is not None else None)
-    if sol.num_slow_steps is not None:
-        rec["slow_integrator_steps"] = int(np.asarray(sol.num_slow_steps).sum())
-    if sol.eps is not None:
-        eps = np.asarray(sol.eps)
-        rec["eps_range"] = [float(eps.min()), float(eps.max())]
-    return rec
+def run_record(sol, reference, compile_time, run_time, band=records.SETTLING_BAND,
+               min_dwell=records.SETTLING_MIN_DWELL):
+    """:func:`experiments.records.run_row` (the settling rule of every experiment)."""
+    return records.run_row(sol, reference, compile_time, run_time, band=band,
+                           min_dwell=min_dwell)
 
 
 def simulate_spt_timed(arm, ctrl, reference, repeat=1, model=None, **kw):
@@ -156,7 +77,8 @@ def simulate_spt_timed(arm, ctrl, reference, repeat=1, model=None, **kw):
     kw = dict(dict(plant="full", hold="acceleration", rtol=1e-6, atol=1e-8, max_steps=4096), **kw)
     return compiled_run(
         lambda arm, ctrl, ref, model: simulate_spt(arm, ctrl, ref, throw=False, model=model, **kw),
-        arm, ctrl, reference, model, repeat=repeat, key=("simulate_spt", tuple(sorted(kw.items()))))
+        arm, ctrl, reference, model, repeat=repeat, key=("simulate_spt", tuple(sorted(kw.items()))),
+        what="SPT")
 
 
 def simulate_pd_timed(arm, ctrl, reference, repeat=1, **kw):
@@ -166,4 +88,4 @@ def simulate_pd_timed(arm, ctrl, reference, repeat=1, **kw):
     kw = dict(dict(hold="acceleration", rtol=1e-6, atol=1e-8, max_steps=4096), **kw)
     return compiled_run(lambda arm, ctrl, ref: simulate_pd(arm, ctrl, ref, throw=False, **kw),
                         arm, ctrl, reference, repeat=repeat,
-                        key=("simulate_pd", tuple(sorted(kw.items()))))
+                        key=("simulate_pd", tuple(sorted(kw.items()))), what="PD")
