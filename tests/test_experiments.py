@@ -1,7 +1,7 @@
 """The experiment entry points: --help, --quick runs, JSON/Markdown/figures.
 
-Run in-process so that compiled simulations are shared with tests/test_simulate.py
-(experiments._common keeps executables per configuration).
+Run in-process through ``main(argv)`` so that compiled simulations are shared with
+tests/test_simulate.py (executables are kept per configuration).
 """
 
 import json
@@ -9,15 +9,13 @@ import math
 
 import pytest
 
-from experiments import _common, compare_pd, five_axis, two_axis
+from experiments import compare_pd, five_axis, sweep_gains, two_axis
+
+ROW_KEYS = {"controller", "plant", "hold", "status", "settling_time", "final_error",
+            "peak_torque"}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _x64():
-    _common.enable_x64()
-
-
-@pytest.mark.parametrize("module", [two_axis, five_axis, compare_pd])
+@pytest.mark.parametrize("module", [two_axis, five_axis, compare_pd, sweep_gains])
 def test_help(module, capsys):
     with pytest.raises(SystemExit) as exc:
         module.main(["--help"])
@@ -27,23 +25,31 @@ def test_help(module, capsys):
 
 
 @pytest.mark.slow
-def test_two_axis_quick_writes_numbers_and_figures(tmp_path):
+def test_two_axis_quick_writes_numbers_and_figures(tmp_path, capsys):
     path = tmp_path / "two_axis.json"
-    two_axis.main(["--quick", "--json", str(path), "--out", str(tmp_path)])
+    two_axis.main(["--quick", "--no-cache", "--json", str(path), "--out", str(tmp_path)])
     d = json.loads(path.read_text())
-    run = d["runs"]["full"]
+    assert d["schema"] == 1 and d["experiment"] == "two_axis"
+    (run,) = d["rows"]
+    assert ROW_KEYS <= set(run) and run["plant"] == "full" and run["controller"] == "spt"
     assert run["status"] == 0 and run["settling_time"] < 10 and run["final_error"] < 1e-3
+    assert run["peak_torque"] > 0 and d["units"]["settling_time"].startswith("s")
     assert d["config"]["pieces"] == 6 and d["config"]["kp"] == 5.0
+    assert d["config"]["settling"] == {"band": 0.02, "min_dwell": 2.0}
     for name in ("strains", "backbone", "lyapunov", "error"):
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000
+    out = capsys.readouterr().out
+    assert "compiling SPT on the full plant ..." in out
+    # 3 significant digits in the table, no long floats anywhere in the output
+    assert "5.84" in out and not any(len(tok) > 12 for tok in out.split() if tok[:1].isdigit())
 
 
 @pytest.mark.slow
 def test_five_axis_quick_settles(tmp_path):
     path = tmp_path / "five_axis.json"
-    five_axis.main(["--quick", "--no-figures", "--json", str(path)])
+    five_axis.main(["--quick", "--no-cache", "--no-figures", "--json", str(path)])
     d = json.loads(path.read_text())
-    run = d["runs"]["full"]
+    (run,) = d["rows"]
     assert d["config"]["pieces"] == 10 and d["config"]["fast"] == 6
     assert d["config"]["strain"][2] == pytest.approx(math.pi)
     # 2 % of the largest initial error (pi) is the band; 10 s ends well inside it.

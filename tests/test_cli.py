@@ -1,0 +1,192 @@
+"""The shared command line: bad arguments are one line ``error: ...`` and exit 2, found
+before anything compiles; --help imports no JAX; the float32 warning.
+
+Most cases run in-process through the entry points' ``main(argv)`` (cheap: nothing
+compiles); a few run as subprocesses for the real exit status and stderr.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+
+from benchmarks import bench_regulation
+from experiments import cli, five_axis, records, sweep_gains, tune_gains, two_axis
+from soro_spt import precision
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+NAN_STRAIN = ["--strain", "0", "0", "nan", "1", "0", "0"]
+
+BAD = [
+    (two_axis, ["--model", "young=-1"], "young"),
+    (two_axis, ["--model", "foo=1"], "unknown key 'foo'"),
+    (two_axis, ["--model", "young=abc"], "young"),
+    (two_axis, ["--model", "young"], "KEY=VALUE"),
+    (two_axis, ["--model", "young=1", "young=2"], "twice"),
+    (two_axis, ["--model", "gravity=0,nan,0"], "finite"),
+    (five_axis, ["--model", "tip_force=0,9"], "tip_force"),
+    (two_axis, ["--t1", "-1"], "--t1"),
+    (two_axis, ["--t1", "0.15", "--quick"], "whole number of slow periods"),
+    (two_axis, ["--h-fast", "0"], "--h-fast"),
+    (two_axis, ["--slow-every", "0"], "--slow-every"),
+    (two_axis, ["--kp", "nan"], "--kp"),
+    (two_axis, ["--controller", "nope"], "--controller"),
+    (two_axis, NAN_STRAIN, "--strain"),
+    (five_axis, ["--hold", "zero"], "--hold"),
+    (sweep_gains, ["--pieces", "0"], "--pieces"),
+    (sweep_gains, ["--fast", "7"], "--fast must be in 1..5"),
+    (sweep_gains, ["--chunk-size", "0"], "--chunk-size"),
+    (sweep_gains, ["--kp", "1", "0", "3"], "--kp"),
+    (sweep_gains, ["--kd", "0.1", "1", "2.5"], "--kd"),
+    (sweep_gains, ["--band", "1.5"], "--band"),
+    (sweep_gains, NAN_STRAIN, "--strain"),
+    (sweep_gains, ["--coordinator", "127.0.0.1:1"], "--num-processes"),
+    (tune_gains, ["--pieces", "3", "--fast", "3"], "--fast must be in 1..2"),
+    (tune_gains, ["--lr", "-1"], "--lr"),
+    (tune_gains, ["--steps", "0"], "--steps"),
+    (tune_gains, ["--tune", "ki"], "--tune"),
+    (tune_gains, NAN_STRAIN, "--strain"),
+    (bench_regulation, ["--repeat", "0"], "--repeat"),
+]
+
+
+def _one_error_line(capsys, module, argv, figures=False):
+    with pytest.raises(SystemExit) as exc:
+        module.main(argv + ["--no-cache"] + ([] if figures else ["--no-figures"]))
+    assert exc.value.code == 2
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert "compiling" not in out  # found before anything compiled
+    return lines[0]
+
+
+@pytest.mark.parametrize("module, argv, expected", BAD,
+                         ids=[f"{m.__name__.split('.')[-1]} {' '.join(a)}" for m, a, _ in BAD])
+def test_bad_argument_is_one_line_and_exit_2(capsys, module, argv, expected):
+    assert expected in _one_error_line(capsys, module, argv)
+
+
+def test_missing_sweep_json_and_unwritable_outputs(capsys, tmp_path):
+    missing = str(tmp_path / "none.json")
+    assert "--sweep-json" in _one_error_line(capsys, tune_gains, ["--sweep-json", missing])
+    not_json = tmp_path / "bad.json"
+    not_json.write_text("{}")
+    assert "no 'rows'" in _one_error_line(capsys, tune_gains, ["--sweep-json", str(not_json)])
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    target = str(blocker / "out.json")  # a folder inside a file: never writable
+    for module in (two_axis, five_axis, sweep_gains, tune_gains, bench_regulation):
+        assert "cannot write" in _one_error_line(capsys, module, ["--json", target])
+    for module in (two_axis, sweep_gains, tune_gains):
+        assert "cannot write" in _one_error_line(capsys, module, ["--out", str(blocker / "d")],
+                                                 figures=True)
+
+
+def test_key_values_parses_numbers_and_vectors():
+    assert cli.key_values(["young=1e5", "tip_force=0,9,0"]) == {"young": 1e5,
+                                                               "tip_force": (0.0, 9.0, 0.0)}
+    with pytest.raises(cli.CliError, match="unknown key 'x'"):
+        cli.key_values(["x=1"], allowed={"young"})
+
+
+def test_check_schedule():
+    cli.check_schedule(10.0, 0.01, 10)
+    cli.check_schedule(0.3, 0.1, 3)
+    with pytest.raises(cli.CliError, match="whole number"):
+        cli.check_schedule(0.25, 0.01, 10)
+
+
+def test_fmt_and_table_use_three_digits():
+    assert cli.fmt(0.29503356405599696) == "0.295"
+    assert cli.fmt(None) == "-" and cli.fmt(float("nan")) == "-" and cli.fmt(12) == "12"
+    text = cli.table([{"a": "spt", "b": 1234.5678}, {"a": "pd", "b": None}],
+                     [("a", "ctrl"), ("b", "value")])
+    lines = text.splitlines()
+    assert lines[2].split() == ["spt", "1.23e+03"] and lines[3].split() == ["pd", "-"]
+    assert len({len(line) for line in lines}) == 1  # aligned
+
+
+def test_write_json_schema_and_nonfinite(tmp_path):
+    path = tmp_path / "r.json"
+    records.write_json(str(path), experiment="x", command="python -m x", config={"t1": 1.0},
+                       rows=[{"settling_time": float("nan"), "final_error": np.float64(2.0)}])
+    d = json.loads(path.read_text())
+    assert d["schema"] == records.SCHEMA and d["experiment"] == "x"
+    assert d["rows"] == [{"settling_time": None, "final_error": 2.0}]
+    assert set(d["units"]) == {"settling_time", "final_error"}
+    assert not [p for p in os.listdir(tmp_path) if p.startswith(".tmp")]
+
+
+def _run(code, env=None):
+    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300, env=dict(os.environ, **(env or {})))
+
+
+def test_subprocess_exit_status_and_single_line():
+    p = subprocess.run([sys.executable, "-m", "experiments.two_axis", "--model", "young=-1",
+                        "--no-cache"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0] == "error: --model: Arm.young must be > 0, got -1.0"
+
+
+def test_help_imports_no_jax():
+    code = """
+import sys
+from experiments import two_axis, five_axis, sweep_gains, tune_gains
+from benchmarks import bench_regulation
+for m in (two_axis, five_axis, sweep_gains, tune_gains, bench_regulation):
+    try:
+        m.main(["--help"])
+    except SystemExit as e:
+        assert e.code == 0, (m, e.code)
+print("jax imported" if "jax" in sys.modules else "no jax")
+"""
+    p = _run(code)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip().splitlines()[-1] == "no jax"
+    for flag in ("--quick", "--json", "--out", "--no-figures", "--no-cache", "--no-fast-loops"):
+        assert flag in p.stdout
+
+
+def test_float32_warning_once_in_a_process_without_x64():
+    code = """
+import json, warnings
+import jax.numpy as jnp
+import soro_spt
+arm = soro_spt.paper_arm(2)
+with warnings.catch_warnings(record=True) as w:
+    warnings.simplefilter("always")
+    try:  # warns before the bad horizon is refused: nothing is traced or compiled
+        soro_spt.simulate(arm, soro_spt.PDController(1.0, 1.0),
+                          soro_spt.SetPoint.uniform(2, [0, 0, 0, 1, 0, 0]), t1=-1.0)
+    except ValueError:
+        pass
+    first = [str(x.message) for x in w if issubclass(x.category, UserWarning)]
+    soro_spt.forward_dynamics(arm, soro_spt.rest_strain(arm), jnp.zeros(12))
+    total = [str(x.message) for x in w if issubclass(x.category, UserWarning)]
+print(json.dumps([first, total]))
+"""
+    p = _run(code, env={"JAX_ENABLE_X64": "0"})
+    assert p.returncode == 0, p.stderr
+    first, total = json.loads(p.stdout.strip().splitlines()[-1])
+    assert len(first) == 1 and first == total  # once, by simulate; not again by the dynamics
+    assert "float32" in first[0] and "jax_enable_x64" in first[0]
+
+
+def test_warn_if_float32_warns_once_and_only_for_narrow_floats(monkeypatch):
+    monkeypatch.setattr(precision, "_warned", False)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        precision.warn_if_float32(np.zeros(3))  # float64: silent
+        precision.warn_if_float32(np.zeros(3, np.int32))  # not a float: silent
+        assert not w
+        precision.warn_if_float32(np.zeros(3, np.float32))
+        precision.warn_if_float32(np.zeros(3, np.float16))
+    assert len(w) == 1 and issubclass(w[0].category, UserWarning)
+    assert "jax_enable_x64" in str(w[0].message)
