@@ -180,10 +180,13 @@ def figures(name, cfg, arm, ctrl, ref, results, a):
                  if a.controller == "pd" else None)
         out.append(plotting.lyapunov_histories(sol, os.path.join(a.out, "lyapunov.png"),
                                                title=t, lam=getattr(ctrl, "lam", None),
-                                               label=label))
-    curves = {p: (s.ts, measures.strain_error(s, ref)) for p, (s, _) in results.items()}
-    fails = {p: row["failure_time"] for p, (_, row) in results.items() if row["status"] != 0}
-    settled = {p: row["settling_time"] for p, (_, row) in results.items()
+                                               label=label,
+                                               ylabel="V (J)" if a.controller == "pd" else None))
+    curves = {f"{p} plant": (s.ts, measures.strain_error(s, ref))
+              for p, (s, _) in results.items()}
+    fails = {f"{p} plant": row["failure_time"] for p, (_, row) in results.items()
+             if row["status"] != 0}
+    settled = {f"{p} plant": row["settling_time"] for p, (_, row) in results.items()
                if row["settling_time"] is not None}
     band = records.SETTLING_BAND * float(np.abs(np.asarray(ref.q) - np.asarray(sol.q[0])).max())
     out.append(plotting.error_histories(curves, os.path.join(a.out, "error.png"), band=band,

@@ -160,12 +160,13 @@ def _positive(v):
     return np.where(v > 0, v, np.nan)
 
 
-def lyapunov_histories(sol, path, *, title="", lam=None, label=None):
+def lyapunov_histories(sol, path, *, title="", lam=None, label=None, ylabel=None):
     r"""The controller's Lyapunov functions on a log scale.
 
     SPT (``V2`` and ``V3`` recorded): the fast ``V_2``, the slow ``V_3`` and the
     composite ``Sigma = (1 - lam) V_2 + lam V_3``; otherwise ``Sigma`` alone, named
-    by ``label`` (e.g. the PD function ``V = 1/2 e_dot^T M e_dot + 1/2 e^T (Kp + K) e``).
+    by ``label`` (e.g. the PD function ``V = 1/2 e_dot^T M e_dot + 1/2 e^T (Kp + K) e``)
+    and ``ylabel``. A failed run is drawn up to its failure (marked).
     """
     ts = np.asarray(sol.ts)
     fig, ax = _figure(figsize=(6.4, 3.9))
@@ -177,14 +178,16 @@ def lyapunov_histories(sol, path, *, title="", lam=None, label=None):
         ylabel = "Lyapunov function\n(gain-weighted squared strain error)"
     else:
         series = [("Sigma", label or r"$\Sigma$: the controller's Lyapunov function")]
-        ylabel = "Lyapunov function"
+        ylabel = ylabel or "Lyapunov function"
+    failed = _failure(sol)
+    keep = ts <= failed if failed is not None else np.ones(ts.shape, bool)
     for name, lab in series:
         v = getattr(sol, name)
         if v is not None:
-            ax.semilogy(ts, _positive(v), label=lab)
-    failed = _failure(sol)
+            ax.semilogy(ts[keep], _positive(v)[keep], label=lab)
     if failed is not None:
         _mark_failure(ax, failed)
+    ax.set_xlim(ts[0], ts[-1])  # the whole horizon, also after a failure
     ax.set_xlabel("t (s)")
     ax.set_ylabel(ylabel, fontsize=9)
     ax.legend(fontsize=8)
