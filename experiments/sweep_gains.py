@@ -23,10 +23,11 @@ from experiments import cli, paper, records
 
 CONFIG = paper.EXPERIMENT_1
 #: What --quick costs (2-core CPU shared with other work).
-QUICK_COST = ("SPT only, 3 x 3 grid, 8 s horizon: about 1 min the first time on a busy 2-core "
-              "CPU (mostly compiling the batched closed loop), about 30 s with the compilation "
-              "cache; finished chunks in --out are reused. With --controller both the PD "
-              "sweep adds about 3 min (a stiff continuous loop: ~5 steps per period)")
+QUICK_COST = ("SPT only, 3 x 3 grid, 8 s horizon. Measured on a 2-core CPU shared with 5 "
+              "other jobs: 2.8 min the first time (mostly compiling the batched closed loop), "
+              "1.4 min with the compilation cache; finished chunks in --out are reused. "
+              "--controller both adds the PD sweep, about 3 min more (a stiff continuous "
+              "loop: ~5 integrator steps per period)")
 
 
 def _parse(argv=None):

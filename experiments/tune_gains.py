@@ -28,9 +28,10 @@ DEFAULTS = dict(pieces=CONFIG["pieces"], fast=CONFIG["fast"], t1=CONFIG["t1"],
                 h_fast=CONFIG["h_fast"], slow_every=CONFIG["slow_every"], steps=30)
 #: --quick: a 3-piece arm (2 fast), 2 s horizon at h_f = 0.02 s, 3 Adam steps.
 QUICK = dict(pieces=3, fast=2, t1=2.0, h_fast=0.02, slow_every=5, steps=3)
-QUICK_COST = ("3 pieces (2 fast), 2 s horizon, h_f = 0.02 s, 3 Adam steps: about 1.5 min the "
-              "first time on a busy 2-core CPU (compiling the reverse-mode closed loop), "
-              "about 30 s with the compilation cache")
+QUICK_COST = ("3 pieces (2 fast), 2 s horizon, h_f = 0.02 s, 3 Adam steps. Measured on a "
+              "2-core CPU shared with 5 other jobs: 15 min the first time, 4 min with the "
+              "compilation cache: tracing the reverse-mode closed loop in Python takes most "
+              "of it, and the cache skips only XLA's compilation")
 PAPER_GAINS = {"kp": CONFIG["kp"], "kd": CONFIG["kd"], "tau": 1.0}
 
 

@@ -33,8 +33,9 @@ QUICK = dict(CONFIG, h_fast=0.02, slow_every=5)
 PLANTS = ("full", "decomposed")
 #: Integrator settings of every run (per fast period).
 SOLVER = dict(rtol=1e-6, atol=1e-8, max_steps=4096)
-QUICK_COST = ("the full plant only, h_f = 0.02 s; about 2 min on a busy 2-core CPU the first "
-              "time (mostly compilation), under 30 s with the compilation cache")
+QUICK_COST = ("the full plant only, h_f = 0.02 s. Measured on a 2-core CPU shared with 5 "
+              "other jobs: 85 s the first time (mostly compilation), 40 s with the "
+              "compilation cache")
 
 
 def controller_names():
@@ -167,10 +168,11 @@ def figures(name, cfg, arm, ctrl, ref, results, a):
     from soro_spt import measures, plotting
 
     sol = results["full"][0] if "full" in results else next(iter(results.values()))[0]
-    slow = cfg["pieces"] - cfg["fast"]
-    t = (f"{name}: {a.controller.upper()}, {cfg['pieces']} pieces ({cfg['fast']} fast / "
-         f"{slow} slow), {a.hold} hold" + (", wrong model" if a.model else ""))
     partition = getattr(ctrl, "partition", None)
+    split = (f" ({partition.num_fast} fast / {partition.num_slow} slow)"
+             if partition is not None else "")
+    t = (f"{name}: {a.controller.upper()}, {cfg['pieces']} pieces{split}, {a.hold} hold"
+         + (", wrong model" if a.model else ""))
     out = [plotting.strain_histories(sol, ref, os.path.join(a.out, "strains.png"),
                                      partition=partition, title=t),
            plotting.backbone_snapshots(arm, sol, os.path.join(a.out, "backbone.png"),
