@@ -50,23 +50,22 @@ def _main(argv):
     pd_cfg = compare_pd.QUICK_PD if a.quick else compare_pd.PD
     rows = []
     t_all = time.perf_counter()
-    bar = cli.progress(2 * len(configs), "table 1 runs", unit="run")
-    try:
-        for pieces, fast, slow in configs:
-            for name in ("spt", "pd"):
-                if name == "spt":
-                    rec, _ = compare_pd.run_spt(pieces, fast, spt_cfg, repeat=a.repeat)
-                else:
-                    rec, _ = compare_pd.run_pd(pieces, pd_cfg, full=a.full, repeat=a.repeat)
-                times = paper.PAPER_TABLE_1_TIMES[(pieces, fast, slow)]
-                paper_time = times[0 if name == "spt" else 1]
-                wall = rec.get("wall_time")
-                rec.update(pieces=pieces, fast=fast, slow=slow, controller=name,
-                           paper_time=paper_time, ratio=paper_time / wall if wall else None)
-                rows.append(rec)
-                bar.update(1)
-    finally:
-        bar.close()
+    runs = [(c, name) for c in configs for name in ("spt", "pd")]
+    for i, ((pieces, fast, slow), name) in enumerate(runs):
+        if name == "spt":
+            rec, _ = compare_pd.run_spt(pieces, fast, spt_cfg, repeat=a.repeat)
+        else:
+            rec, _ = compare_pd.run_pd(pieces, pd_cfg, full=a.full, repeat=a.repeat)
+        times = paper.PAPER_TABLE_1_TIMES[(pieces, fast, slow)]
+        paper_time = times[0 if name == "spt" else 1]
+        wall = rec.get("wall_time")
+        rec.update(pieces=pieces, fast=fast, slow=slow, controller=name,
+                   paper_time=paper_time, ratio=paper_time / wall if wall else None)
+        rows.append(rec)
+        # One line per run (the runs print their compiling lines): the progress.
+        print(f"[{i + 1}/{len(runs)}] {pieces} pieces {name.upper()}: to steady state "
+              f"{cli.fmt(wall)} s ({rec.get('wall_time_kind') or '-'}), "
+              f"{cli.fmt(time.perf_counter() - t_all)} s so far", flush=True)
     total = time.perf_counter() - t_all
     print(cli.table(rows, COLUMNS))
     print(f"\nwhole table incl. compilation: {cli.fmt(total)} s (target < 60 s)")

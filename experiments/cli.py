@@ -284,7 +284,8 @@ def progress(total: int, desc: str, unit: str = "it", disable: bool = False):
 # ---------------------------------------------------------------- numbers
 
 def fmt(x, digits: int = 3) -> str:
-    """``x`` with ``digits`` significant digits; ``-`` for ``None``/NaN."""
+    """``x`` with ``digits`` significant digits; ``-`` for ``None``/NaN. Between 10^digits
+    and 10^6 the number is written out (``1230``, not ``1.23e+03``)."""
     if x is None:
         return "-"
     if isinstance(x, (bool, int)) and not isinstance(x, bool):
@@ -295,6 +296,9 @@ def fmt(x, digits: int = 3) -> str:
         return str(x)
     if not math.isfinite(v):
         return "-" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+    rounded = float(f"{v:.{digits}g}")
+    if 10 ** digits <= abs(rounded) < 1e6:
+        return f"{rounded:.0f}"
     return f"{v:.{digits}g}"
 
 

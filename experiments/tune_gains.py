@@ -192,22 +192,25 @@ def _main(argv):
                     status=sol.status)
 
     t0 = time.perf_counter()
-    bar = cli.progress(a.steps + 1, "tuning", unit="iter", disable=a.no_progress)
-    first = contextlib.ExitStack()
+    first = contextlib.ExitStack()  # the compiling line, closed by the first iteration
     first.enter_context(cli.compiling("the cost gradient (reverse mode through the closed "
                                       "loop; the first iteration)"))
+    bars = []  # the bar starts after the compiling line has ended (no mixed lines)
 
     def log(i, J, g):
-        if i == 0:
+        if not bars:
             first.close()
-        bar.update(1)
-        bar.set_postfix_str(f"J = {cli.fmt(J)}")
+            bars.append(cli.progress(a.steps + 1, "tuning", unit="iter",
+                                     disable=a.no_progress))
+        bars[0].update(1)
+        bars[0].set_postfix_str(f"J = {cli.fmt(J)}")
 
     try:
         res = tune(cost, init, steps=a.steps, learning_rate=a.lr, callback=log)
     finally:
         first.close()
-        bar.close()
+        for bar in bars:
+            bar.close()
     final = {k: float(v) for k, v in res.final_gains.items()}
     with cli.compiling("the forward closed loop (measures of the paper's and tuned gains)"):
         jreport = jax.jit(report).lower({k: jnp.asarray(v) for k, v in init.items()}).compile()

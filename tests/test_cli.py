@@ -102,12 +102,13 @@ def test_check_schedule():
 
 
 def test_fmt_and_table_use_three_digits():
-    assert cli.fmt(0.29503356405599696) == "0.295"
+    assert cli.fmt(0.29503356405599696) == "0.295" and cli.fmt(1234.5) == "1230"
+    assert cli.fmt(185256.0) == "185000" and cli.fmt(2.6e7) == "2.6e+07"
     assert cli.fmt(None) == "-" and cli.fmt(float("nan")) == "-" and cli.fmt(12) == "12"
     text = cli.table([{"a": "spt", "b": 1234.5678}, {"a": "pd", "b": None}],
                      [("a", "ctrl"), ("b", "value")])
     lines = text.splitlines()
-    assert lines[2].split() == ["spt", "1.23e+03"] and lines[3].split() == ["pd", "-"]
+    assert lines[2].split() == ["spt", "1230"] and lines[3].split() == ["pd", "-"]
     assert len({len(line) for line in lines}) == 1  # aligned
 
 
