@@ -48,6 +48,8 @@ UNITS = {
     "spectral_radius": "1", "members_per_second": "1/s", "us_per_eval": "us",
     "cost": "strain^2 s (J = int e^T Q e + e_dot^T R e_dot + r u^T u dt, weights in config)",
     "tau": "s", "min_dwell": "s", "band": "1 (fraction of the initial error)",
+    "status": "code: 0 success, 1 step budget exhausted, 2 non-finite state, 3 solver failed",
+    "failure_time": "s (simulated; start of the failing period)",
     "max_abs_strain_deviation": "strain units, max over entries and samples",
 }
 
