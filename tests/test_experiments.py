@@ -39,7 +39,8 @@ def test_two_axis_quick_writes_numbers_and_figures(tmp_path, capsys):
     for name in ("strains", "backbone", "lyapunov", "error"):
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000
     out = capsys.readouterr().out
-    assert "compiling SPT on the full plant ..." in out
+    # (compile_time 0: the executable was compiled earlier in this process)
+    assert run["compile_time"] == 0 or "compiling SPT on the full plant ..." in out
     # 3 significant digits in the table, no long floats anywhere in the output
     assert "5.84" in out and not any(len(tok) > 12 for tok in out.split() if tok[:1].isdigit())
 
