@@ -65,6 +65,9 @@ def _imports(module, path, is_pkg):
                 yield alias.name, None, node.lineno
 
 
+ALL_MODULES = {m for m, _, _ in _modules()}
+
+
 def test_no_module_imports_upward_and_no_private_names_cross_modules():
     upward, private, unplaced = [], [], []
     for module, path, is_pkg in _modules():
@@ -84,7 +87,14 @@ def test_no_module_imports_upward_and_no_private_names_cross_modules():
             if tlayer is not None and tlayer > layer and key != "soro_spt":
                 upward.append(f"{path.relative_to(ROOT)}:{line} {module} imports {full}")
             if name and name.startswith("_") and name != "__version__":
-                private.append(f"{path.relative_to(ROOT)}:{line} imports {target}.{name}")
+                # A private module is shared inside its own package; the programs
+                # (experiments/, benchmarks/) are one package for this rule.
+                home = module.split(".")[0]
+                programs = {"experiments", "benchmarks"}
+                same = (target.split(".")[0] == home or
+                        {home, target.split(".")[0]} <= programs)
+                if not (same and f"{target}.{name}" in ALL_MODULES):
+                    private.append(f"{path.relative_to(ROOT)}:{line} imports {target}.{name}")
     assert not unplaced, f"modules not placed in a layer: {unplaced}"
     assert not upward, "imports against the data flow:\n" + "\n".join(upward)
     assert not private, "private names imported across modules:\n" + "\n".join(private)
