@@ -1,4 +1,4 @@
-r"""PCS Cosserat dynamics (MODEL.md):
+r"""PCS Cosserat dynamics (docs/model.md):
 
     M(q) qdd + (C1 + C2 + D)(q, qd) qd = -K (q - q*) - Y qd + Q_g(q) + Q_tip(q) + u.
 

@@ -1,4 +1,4 @@
-r"""Closed-loop measures (CONTROL.md, "Measures"): settling time, final error, cost ``J``.
+r"""Closed-loop measures (docs/controllers.md): settling time, final error, cost ``J``.
 
 All are pure ``jax.numpy`` functions of a :class:`~soro_spt.simulate.Solution`
 (jit-able, vmap-able over batched solutions when wrapped in ``jax.vmap``;
