@@ -23,17 +23,25 @@ Prints and (with ``--json``) saves:
    gravity and tip load on, from a bent moving state: energy drift over 2 s
    (relative to the largest kinetic energy) with Dopri5 at rtol = atol = 1e-7,
    1e-8, 1e-10.
+5. **Large deflection.** The same cantilevers under a 10 N tip load
+   (``F L^2 / (E J) = 4.63``, tip rotation 68 deg), N = 1, 2, 4, 8, 16:
+   :func:`soro_spt.equilibrium` against the Reissner elastica
+   (:mod:`soro_spt.reference.elastica`), tip-position and tip-rotation errors
+   and their observed orders in N.
 
-``--quick`` runs a reduced version (one bend level, no equilibrium, N up
-to 8, two tolerances). Compilation dominates the run time.
+All programs are compiled first, on one thread per CPU core (one ``compiling
+...`` line), then the sections run under a progress bar; compilation is most
+of the cost. ``--quick``: K = 6 against 16 at one bend level, no paper-grid
+study, N = 1, 2 for the cantilevers, two energy tolerances (5 programs).
+No figures are written (``--out`` and ``--no-figures`` have no effect here).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 
@@ -46,6 +54,8 @@ import numpy as np  # noqa: E402
 
 import soro_spt as ss  # noqa: E402
 
+from experiments import cli, records  # noqa: E402
+from soro_spt.reference import elastica  # noqa: E402
 from soro_spt.reference import lagrangian as oracle  # noqa: E402
 from soro_spt.reference.cases import bent_state, cantilever_arm, pcs_prediction, timoshenko  # noqa: E402,F401
 
@@ -56,10 +66,17 @@ def _relative(a, ref):
     return float(jnp.max(jnp.abs(a - ref)) / jnp.max(jnp.abs(ref)))
 
 
-@eqx.filter_jit
-def _mass_and_accel(arm, q, qd):
+def _mass_and_accel_fn(arm, q, qd):
+    """``M`` and ``qdd = M^{-1} s`` (Cholesky) from one evaluation of the fast path."""
     M, s = ss.mass_and_forces(arm, q, qd)
-    return M, ss.forward_dynamics(arm, q, qd)
+    return M, ss.dynamics.solve_mass(M, s)
+
+
+def _mass_and_accel(arm, q, qd):
+    """``(M, qdd)``, compiled once per ``(N, K)`` (printing ``compiling ...`` then)."""
+    out, _, _ = cli.compiled_run(_mass_and_accel_fn, arm, q, qd, key="mass_and_accel",
+                                 what=f"M and qdd ({arm.num_pieces} pieces, K = {arm.quadrature_points})")
+    return out
 
 
 def quadrature_study(num_pieces=3, bends=(0.5, 1.0, 2.0), points=tuple(range(1, 9)), seed=0,
@@ -76,7 +93,7 @@ def quadrature_study(num_pieces=3, bends=(0.5, 1.0, 2.0), points=tuple(range(1, 
         arm = ss.paper_arm(num_pieces)
         cases.append((f"bend {bend} rad", num_pieces, *bent_state(arm, bend, seed)))
     if equilibrium:
-        q, _ = paper_equilibrium(6)
+        q = paper_equilibrium(6)[0]
         qd = 0.5 * jnp.asarray(np.random.default_rng(seed).normal(size=q.shape))
         cases.append(("paper equilibrium N=6", 6, q, qd))
     out = {"points": list(points), "reference_points": REFERENCE_POINTS,
@@ -96,15 +113,10 @@ def paper_claim(num_pieces=3, bend=1.0, seed=0):
     arm = ss.paper_arm(num_pieces, quadrature_points=REFERENCE_POINTS)
     q, qd = bent_state(arm, bend, seed)
 
-    def both(rule):
-        f = jax.jit(lambda q, qd: (oracle.mass_matrix(arm, q, rule),
-                                   oracle.forward_dynamics(arm, q, qd, rule)))
-        return f(q, qd)
-
-    M_ref, a_ref = both(oracle.gauss(REFERENCE_POINTS))
+    M_ref, a_ref = _oracle(num_pieces, "gauss_16", q, qd)
     out = {"num_pieces": num_pieces, "bend_rad": bend}
-    for name, rule in (("trapezoid_13", oracle.trapezoid(13)), ("trapezoid_41", oracle.trapezoid(41))):
-        M, a = both(rule)
+    for name in ("trapezoid_13", "trapezoid_41"):
+        M, a = _oracle(num_pieces, name, q, qd)
         out[name] = {"M": _relative(M, M_ref), "qdd": _relative(a, a_ref)}
     K = ss.arm.DEFAULT_QUADRATURE_POINTS
     M, a = _mass_and_accel(ss.paper_arm(num_pieces, quadrature_points=K), q, qd)
@@ -112,50 +124,88 @@ def paper_claim(num_pieces=3, bend=1.0, seed=0):
     return out
 
 
+def _oracle(num_pieces, rule, q, qd, quiet=False):
+    """Oracle ``(M, qdd)`` with ``rule`` = ``gauss_K`` or ``trapezoid_K`` points per piece
+    (``paper`` arm, every force on), compiled once per ``(num_pieces, rule)`` (printing
+    ``compiling ...`` then, unless ``quiet``)."""
+    kind, K = rule.split("_")
+    nodes = (oracle.gauss if kind == "gauss" else oracle.trapezoid)(int(K))
+    arm = ss.paper_arm(num_pieces, quadrature_points=REFERENCE_POINTS)
+    f = lambda q, qd: (oracle.mass_matrix(arm, q, nodes),  # noqa: E731
+                       oracle.forward_dynamics(arm, q, qd, nodes))
+    what = None if quiet else f"oracle M and qdd ({num_pieces} pieces, {kind} {K})"
+    return cli.compiled_run(f, q, qd, key=("oracle", num_pieces, rule), what=what)[0]
+
+
 @eqx.filter_jit
-def _newton(arm, q, iterations):
-    qd = jnp.zeros(arm.dof)
-    f = lambda q: ss.noncontrol_forces(arm, q, qd)  # noqa: E731
-    step = lambda i, q: q - jnp.linalg.solve(jax.jacfwd(f)(q), f(q))  # noqa: E731
-    q = jax.lax.fori_loop(0, iterations, step, q)
-    return q, jnp.max(jnp.abs(f(q)))
+def _equilibrium_and_tip(arm):
+    q, info = ss.equilibrium(arm, throw=False, return_info=True)
+    return q, info, ss.tip_pose(arm, q)
 
 
-def static_equilibrium(arm, q0=None, iterations=8, load_steps=1):
-    """Solve ``s(q, 0) = 0`` by Newton's method (Jacobian by ``jax.jacfwd``).
-
-    With ``load_steps > 1`` the gravity and tip loads are ramped up in that many
-    equal steps (continuation, for large deflections); ``arm`` is a traced
-    argument, so every step reuses one compilation.
-
-    **Returns:** ``(q, residual)`` with ``residual = max |s(q, 0)|`` (N or N m).
-    """
-    q = ss.rest_strain(arm) if q0 is None else q0
-    for lam in np.arange(1, load_steps + 1) / load_steps:
-        loaded = eqx.tree_at(lambda a: (a.gravity, a.tip_force), arm,
-                             (lam * arm.gravity, lam * arm.tip_force))
-        q, residual = _newton(loaded, q, iterations)
-    return q, residual
+def solve_equilibrium(arm):
+    """:func:`soro_spt.equilibrium` with its diagnostics and the tip pose, ``(q, info, g(L))``,
+    as one compiled program per arm structure."""
+    q, info, g = jax.block_until_ready(_equilibrium_and_tip(arm))
+    if not bool(info.converged):
+        raise RuntimeError(f"equilibrium of the {arm.num_pieces}-piece arm did not converge: load "
+                           f"fraction {float(info.load_fraction):.3g}, residual {float(info.residual):.2e}")
+    return q, info, g
 
 
 def paper_equilibrium(num_pieces=6):
-    """Static equilibrium of the ``paper`` arm (gravity + buoyancy + 10 N tip load)."""
-    return static_equilibrium(ss.paper_arm(num_pieces), iterations=15, load_steps=20)
+    """Static equilibrium of the ``paper`` arm (gravity + buoyancy + 10 N tip load): ``(q, info, g(L))``."""
+    return solve_equilibrium(ss.paper_arm(num_pieces))
 
 
 def cantilever_table(pieces=(1, 2, 4, 8, 16), length=2.0, force=1e-3):
     rows = []
     for N in pieces:
         arm = cantilever_arm(N, length, force)
-        q, residual = static_equilibrium(arm)
-        y = float(ss.tip_pose(arm, q)[1, 3])
+        q, info, g = solve_equilibrium(arm)
+        y = float(g[1, 3])
         ref = timoshenko(arm)
         rows.append({"N": N, "deflection": y, "timoshenko": ref, "rel_error": (y - ref) / ref,
-                     "pcs_linear": pcs_prediction(arm), "residual": float(residual)})
+                     "pcs_linear": pcs_prediction(arm), "residual": float(info.force_residual)})
     for prev, row in zip(rows, rows[1:]):
         row["order"] = math.log(abs(prev["rel_error"] / row["rel_error"])) / math.log(
             row["N"] / prev["N"])
     return {"length": length, "force": force, "rows": rows}
+
+
+def large_deflection_table(pieces=(1, 2, 4, 8, 16), length=2.0, force=10.0):
+    """PCS static tip under a large dead tip load against the Reissner elastica.
+
+    ``dcm`` material, gravity off, ``length`` in N equal pieces, tip load ``force`` along
+    base +y (perpendicular to the undeformed axis). PCS: :func:`soro_spt.equilibrium`;
+    reference: :func:`soro_spt.reference.elastica.for_arm` (shooting on the continuum
+    rod, same stiffnesses). Errors: tip position ``|p_PCS(L) - p(L)|`` (m) and tip
+    rotation ``theta_PCS(L) - theta(L)`` (rad); observed order between consecutive rows
+    ``log(e_prev / e) / log(N / N_prev)``.
+    """
+    probe = cantilever_arm(1, length, force)
+    ref = elastica.for_arm(probe)
+    EJ = float(probe.young) * math.pi * float(probe.radius) ** 4 / 4
+    rows = []
+    for N in pieces:
+        arm = cantilever_arm(N, length, force)
+        q, info, g = solve_equilibrium(arm)
+        g = np.asarray(g)
+        x, y, rot = float(g[0, 3]), float(g[1, 3]), math.atan2(g[1, 0], g[0, 0])
+        err = math.hypot(x - ref.tip[0], y - ref.tip[1])
+        rows.append({"N": N, "tip_x": x, "tip_y": y, "rotation": rot, "position_error": err,
+                     "relative_error": err / length, "rotation_error": rot - ref.rotation,
+                     "residual": float(info.residual), "newton_solves": int(info.attempts),
+                     "load_steps": int(info.load_steps), "newton_steps": int(info.newton_steps)})
+    for prev, row in zip(rows, rows[1:]):
+        r = math.log(row["N"] / prev["N"])
+        row["order"] = math.log(prev["position_error"] / row["position_error"]) / r
+        row["rotation_order"] = math.log(abs(prev["rotation_error"] / row["rotation_error"])) / r
+    return {"length": length, "force": force, "load_parameter": force * length**2 / EJ,
+            "elastica": {"tip_x": ref.tip[0], "tip_y": ref.tip[1], "rotation": ref.rotation,
+                         "rotation_deg": math.degrees(ref.rotation), "base_moment": ref.base_moment,
+                         "error_estimate": ref.error, "rk4_steps": ref.steps},
+            "rows": rows}
 
 
 def energy_drift(tolerances=(1e-7, 1e-8, 1e-10), t1=2.0, num_pieces=2, seed=1):
@@ -165,27 +215,32 @@ def energy_drift(tolerances=(1e-7, 1e-8, 1e-10), t1=2.0, num_pieces=2, seed=1):
     tip load on) from :func:`bent_state` with bend 0.5 rad. The kinetic energy is
     the scale because the total has an arbitrary gravity zero.
     """
-    arm = ss.paper_arm(num_pieces, viscosity=0.0, drag_normal=0.0, drag_tangent=0.0)
+    arm = _energy_arm(num_pieces)
     q0, qd0 = bent_state(arm, 0.5, seed)
-
-    @eqx.filter_jit
-    def run(arm, tol):
-        rhs = lambda t, y, arm: (y[1], ss.forward_dynamics(arm, y[0], y[1]))  # noqa: E731
-        sol = diffrax.diffeqsolve(
-            diffrax.ODETerm(rhs), diffrax.Dopri5(), 0.0, t1, 1e-3, (q0, qd0), args=arm,
-            stepsize_controller=diffrax.PIDController(rtol=tol, atol=tol),
-            saveat=diffrax.SaveAt(ts=jnp.linspace(0.0, t1, 81)), max_steps=200_000)
-        q, qd = sol.ys
-        E = jax.vmap(ss.energy, (None, 0, 0))(arm, q, qd)
-        T = jax.vmap(ss.kinetic_energy, (None, 0, 0))(arm, q, qd)
-        return E, T, sol.stats["num_accepted_steps"]
-
     rows = []
     for tol in tolerances:
-        E, T, steps = run(arm, jnp.asarray(tol))
+        (E, T, steps), _, _ = cli.compiled_run(_energy_run, arm, q0, qd0, jnp.asarray(tol), t1,
+                                               key=("energy", t1), what=f"Dopri5 energy run ({num_pieces} pieces)")
         rows.append({"tol": tol, "drift": float(jnp.max(jnp.abs(E - E[0])) / jnp.max(T)),
                      "steps": int(steps), "E0": float(E[0]), "T_max": float(jnp.max(T))})
     return {"num_pieces": num_pieces, "t1": t1, "rows": rows}
+
+
+def _energy_arm(num_pieces):
+    return ss.paper_arm(num_pieces, viscosity=0.0, drag_normal=0.0, drag_tangent=0.0)
+
+
+def _energy_run(arm, q0, qd0, tol, t1):
+    """Dopri5 over ``[0, t1]`` (``t1`` static); energy and kinetic energy at 81 samples."""
+    rhs = lambda t, y, arm: (y[1], ss.forward_dynamics(arm, y[0], y[1]))  # noqa: E731
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(rhs), diffrax.Dopri5(), 0.0, t1, 1e-3, (q0, qd0), args=arm,
+        stepsize_controller=diffrax.PIDController(rtol=tol, atol=tol),
+        saveat=diffrax.SaveAt(ts=jnp.linspace(0.0, t1, 81)), max_steps=200_000)
+    q, qd = sol.ys
+    T = jax.vmap(ss.kinetic_energy, (None, 0, 0))(arm, q, qd)
+    V = jax.vmap(ss.potential_energy, (None, 0))(arm, q)
+    return T + V, T, sol.stats["num_accepted_steps"]
 
 
 def _print_quadrature(study):
@@ -198,29 +253,26 @@ def _print_quadrature(study):
         print(f"   {K:2d}  {cells}")
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(
-        prog="python -m experiments.validate_model",
-        description="Quadrature convergence, the paper's grid claim, the small-load cantilever "
-                    "and energy conservation of the PCS model (docs/model.md).")
-    parser.add_argument("--quick", action="store_true",
-                        help="reduced study: one bend level, no equilibrium case, N <= 8, two tolerances")
-    parser.add_argument("--json", metavar="PATH", help="write all results to this JSON file")
-    args = parser.parse_args(argv)
+QUICK_COST = ("reduced run, 5 programs: quadrature K = 6 vs 16 at one bend level, no "
+              "paper-grid study, cantilevers with N = 1, 2 pieces, two energy tolerances. Its cost is "
+              "compilation: 75-85 CPU-s with an empty compilation cache, compiled on both cores, so "
+              "about 45-50 s on 2 quiet cores (measured: 5.7 min wall on a shared 2-core machine at a "
+              "load average of 16-19); about 30 CPU-s with a warm cache. The full run compiles 28 "
+              "programs in about 6.5 CPU-minutes: about 4 min on 2 quiet cores (measured: 28 min at "
+              "a load average of 12-20).")
 
-    t0 = time.perf_counter()
-    results = {"quick": args.quick}
-    bends = (1.0,) if args.quick else (0.5, 1.0, 2.0)
-    results["quadrature"] = study = quadrature_study(bends=bends, equilibrium=not args.quick)
-    _print_quadrature(study)
 
-    results["paper_claim"] = claim = paper_claim()
+def _print_claim(claim):
+    if claim is None:
+        print("\n2. Paper's grids: not run with --quick")
+        return
     print(f"\n2. Paper's grids ({claim['num_pieces']} pieces, bend {claim['bend_rad']} rad; "
           f"relative error vs Gauss-Legendre {REFERENCE_POINTS})")
     for name in [k for k in claim if isinstance(claim[k], dict)]:
         print(f"   {name:16s} M {claim[name]['M']:.1e}   qdd {claim[name]['qdd']:.1e}")
 
-    results["cantilever"] = cant = cantilever_table((1, 2, 4, 8) if args.quick else (1, 2, 4, 8, 16))
+
+def _print_cantilever(cant):
     print(f"\n3. Cantilever, L = {cant['length']} m, F = {cant['force']} N (dcm material, gravity off)")
     print("    N   deflection (m)   Timoshenko (m)   rel. error   order   PCS linear (m)   |s|")
     for r in cant["rows"]:
@@ -228,8 +280,8 @@ def main(argv=None):
         print(f"   {r['N']:2d}   {r['deflection']:.9e}  {r['timoshenko']:.9e}  {r['rel_error']:+.3e}"
               f"   {order}   {r['pcs_linear']:.9e}  {r['residual']:.0e}")
 
-    tols = (1e-7, 1e-10) if args.quick else (1e-7, 1e-8, 1e-10)
-    results["energy"] = en = energy_drift(tols)
+
+def _print_energy(en):
     print(f"\n4. Energy drift, {en['num_pieces']}-piece paper arm, no viscosity/drag, "
           f"gravity + tip load, {en['t1']} s, Dopri5 (E0 = {en['rows'][0]['E0']:.4g} J, "
           f"max T = {en['rows'][0]['T_max']:.4g} J)")
@@ -237,13 +289,113 @@ def main(argv=None):
         print(f"   rtol = atol = {r['tol']:.0e}: max |E - E0| / max T = {r['drift']:.2e} "
               f"({r['steps']} steps)")
 
+
+def _print_large_deflection(ld):
+    e = ld["elastica"]
+    print(f"\n5. Large deflection, L = {ld['length']} m, F = {ld['force']} N "
+          f"(F L^2/(E J) = {ld['load_parameter']:.3f}; dcm material, gravity off)")
+    print(f"   Reissner elastica: tip ({e['tip_x']:.12f}, {e['tip_y']:.12f}) m, rotation "
+          f"{e['rotation']:.12f} rad = {e['rotation_deg']:.4f} deg (error estimate {e['error_estimate']:.0e})")
+    print("    N   tip x (m)      tip y (m)      |dp| (m)    |dp|/L     order  d(theta) (rad)  order"
+          "  Newton solves / steps")
+    for r in ld["rows"]:
+        o = f"{r['order']:5.2f}" if "order" in r else "    -"
+        ro = f"{r['rotation_order']:5.2f}" if "rotation_order" in r else "    -"
+        print(f"   {r['N']:2d}   {r['tip_x']:.9f}  {r['tip_y']:.9f}  {r['position_error']:.3e}  "
+              f"{r['relative_error']:.3e}  {o}  {r['rotation_error']:+.3e}     {ro}  "
+              f"{r['newton_solves']} / {r['newton_steps']}")
+
+
+def configuration(quick):
+    """What each section runs: the full study, or the ``--quick`` one."""
+    if quick:
+        return dict(bends=(1.0,), points=(6,), equilibrium_case=False, paper_claim=False,
+                    cantilever=(1, 2), tolerances=(1e-7, 1e-10), large_deflection=(1, 2))
+    return dict(bends=(0.5, 1.0, 2.0), points=tuple(range(1, 9)), equilibrium_case=True,
+                paper_claim=True, cantilever=(1, 2, 4, 8, 16), tolerances=(1e-7, 1e-8, 1e-10),
+                large_deflection=(1, 2, 4, 8, 16))
+
+
+def programs(cfg):
+    """``(label, thunk)`` per compiled program of a run; each thunk compiles (and runs once)
+    so that the sections find it in the caches (``cli.compiled_run``, ``eqx.filter_jit``)."""
+    out = []
+    for N in sorted(set(cfg["cantilever"]) | set(cfg["large_deflection"])):  # longest first
+        out.append((f"equilibrium N={N}", lambda N=N: solve_equilibrium(cantilever_arm(N))))
+    if cfg["equilibrium_case"]:
+        out.append(("equilibrium paper N=6", lambda: solve_equilibrium(ss.paper_arm(6))))
+    arm = _energy_arm(2)
+    q0, qd0 = bent_state(arm, 0.5, 1)
+    out.append(("energy", lambda: cli.compiled_run(_energy_run, arm, q0, qd0, jnp.asarray(1e-7), 2.0,
+                                                   key=("energy", 2.0))))
+    if cfg["paper_claim"]:
+        q, qd = bent_state(ss.paper_arm(3), 1.0)
+        for rule in ("gauss_16", "trapezoid_13", "trapezoid_41"):
+            out.append((f"oracle {rule}", lambda rule=rule, q=q, qd=qd: _oracle(3, rule, q, qd, quiet=True)))
+    for N in (3, 6) if cfg["equilibrium_case"] else (3,):
+        q, qd = bent_state(ss.paper_arm(N), 1.0)
+        for K in sorted(set(cfg["points"]) | {REFERENCE_POINTS}):
+            a = ss.paper_arm(N, quadrature_points=K)
+            out.append((f"M, qdd N={N} K={K}", lambda a=a, q=q, qd=qd: cli.compiled_run(
+                _mass_and_accel_fn, a, q, qd, key="mass_and_accel")))
+    return out
+
+
+def compile_all(progs, workers=None):
+    """Compile ``progs`` on ``workers`` threads (default: one per CPU core; XLA compiles
+    outside the GIL), printing one ``compiling ...`` line with the elapsed time."""
+    workers = workers or max(1, min(len(progs), os.cpu_count() or 1))
+    with cli.compiling(f"{len(progs)} programs on {workers} threads"):
+        with ThreadPoolExecutor(workers) as pool:
+            for f in [pool.submit(thunk) for _, thunk in progs]:
+                f.result()
+
+
+def _main(argv):
+    ap = cli.parser("experiments.validate_model", __doc__, quick=QUICK_COST)
+    args = ap.parse_args(argv)
+    cli.check_writable(json_path=args.json)
+    cli.start_jax(args)
+    quick = args.quick
+    cfg = configuration(quick)
+    t0, c0 = time.perf_counter(), time.process_time()
+    compile_all(programs(cfg))
+    timing = [{"section": "compile", "wall_time": time.perf_counter() - t0,
+               "cpu_time": time.process_time() - c0}]
+    sections = [
+        ("quadrature", lambda: quadrature_study(bends=cfg["bends"], points=cfg["points"],
+                                                equilibrium=cfg["equilibrium_case"]), _print_quadrature),
+        ("paper_claim", lambda: paper_claim() if cfg["paper_claim"] else None, _print_claim),
+        ("cantilever", lambda: cantilever_table(cfg["cantilever"]), _print_cantilever),
+        ("energy", lambda: energy_drift(cfg["tolerances"]), _print_energy),
+        ("large_deflection", lambda: large_deflection_table(cfg["large_deflection"]),
+         _print_large_deflection),
+    ]
+    results = {"quick": quick}
+    with cli.progress(len(sections), "validate_model", unit="section") as bar:
+        for name, run, show in sections:
+            bar.set_postfix_str(name)
+            t, c = time.perf_counter(), time.process_time()
+            results[name] = run()
+            timing.append({"section": name, "wall_time": time.perf_counter() - t,
+                           "cpu_time": time.process_time() - c})
+            bar.update()
+            show(results[name])
     results["wall_s"] = time.perf_counter() - t0
-    print(f"\n({results['wall_s']:.0f} s)")
+    print("\n" + cli.table(timing, [("section", "section"), ("wall_time", "wall (s)"),
+                                   ("cpu_time", "CPU (s)")]))
+    print(f"total {results['wall_s']:.0f} s wall ({os.cpu_count()} CPU cores)")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=1)
+        records.write_json(args.json, experiment="validate_model",
+                           command=records.command_line("experiments.validate_model", argv),
+                           config=dict(cfg, reference_points=REFERENCE_POINTS), rows=timing,
+                           **{k: v for k, v in results.items() if k != "quick"})
         print(f"wrote {args.json}")
     return results
+
+
+def main(argv=None):
+    return cli.main(_main, argv)
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ from .dynamics import noncontrol_forces as noncontrol_forces
 from .dynamics import potential_energy as potential_energy
 from .kinematics import backbone as backbone
 from .kinematics import tip_pose as tip_pose
+from .statics import equilibrium as equilibrium
 
 __version__ = "0.1.0"
 from .partition import Partition as Partition
