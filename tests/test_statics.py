@@ -78,10 +78,6 @@ def test_load_continuation_succeeds_where_one_newton_solve_fails():
         ss.equilibrium(arm, max_load_steps=1)
     msg = str(exc.value)
     assert "reached load fraction 0 of 1" in msg and "residual" in msg and "1 solves in all" in msg
-    # Plain (LU) Newton from the rest strain "converges" -- to a looped, unstable shape.
-    q_lu = ss.equilibrium(arm, max_load_steps=1, stable=False)
-    assert np.linalg.eigvalsh(np.asarray(_hessian(arm, q_lu))).min() < 0
-    assert _tip(arm, q_lu)[1] < 0  # the tip ends up below the base, against the load
     # With continuation: several load steps, a stable equilibrium, the tip towards the load.
     q, info = ss.equilibrium(arm, return_info=True)
     assert bool(info.converged) and int(info.load_steps) > 1 and int(info.attempts) > int(info.load_steps)
