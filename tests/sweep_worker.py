@@ -1,6 +1,7 @@
 """Subprocess worker for the sweep tests (devices and processes are fixed at JAX start-up).
 
 Usage: python tests/sweep_worker.py OUT_JSON SWEEP_DIR [--process I --port P] [--crash-after K]
+                                     [--chunk-size C] [--layout vmap|map|auto]
 Runs a damped-oscillator gain sweep (diffrax, closed form known) and writes the results.
 """
 
@@ -42,7 +43,8 @@ def main():
     ap.add_argument("--process", type=int, default=None)
     ap.add_argument("--port", type=int, default=None)
     ap.add_argument("--crash-after", type=int, default=None)
-    ap.add_argument("--chunk-size", type=int, default=4)
+    ap.add_argument("--chunk-size", type=int, default=None, help="default: the sweep's")
+    ap.add_argument("--layout", default="auto")
     a = ap.parse_args()
     if a.process is not None:
         jax.distributed.initialize(coordinator_address=f"127.0.0.1:{a.port}",
@@ -55,7 +57,8 @@ def main():
             os._exit(17)  # a hard kill: no cleanup, no exception handlers
 
     res = sweep(oscillator_member, params(), out_dir=a.sweep_dir, chunk_size=a.chunk_size,
-                metadata={"model": "oscillator"}, progress=False, on_chunk=on_chunk)
+                metadata={"model": "oscillator"}, progress=False, on_chunk=on_chunk,
+                layout=a.layout)
     if jax.process_index() == 0 or a.process is not None:
         out = {k: v.tolist() for k, v in res.items()}
         out["info"] = res.info
