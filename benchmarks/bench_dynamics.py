@@ -1,29 +1,40 @@
-"""Cost of the PCS forward dynamics (issue 2), and the same for soromox when it is installed.
+"""Cost of the PCS forward dynamics, side by side with the assembled-mass-matrix form and soromox.
 
-    python -m benchmarks.bench_dynamics [--quick] [--json PATH] [--points K]
-                                        [--soromox-python PATH] [--sequential]
+    python -m benchmarks.bench_dynamics [--quick] [--json PATH] [--pieces N ...] [--points K ...]
+                                        [--modes MODE ...] [--fast-loops | --no-fast-loops]
+                                        [--sequential] [--repeats R] [--soromox-python PATH]
 
-For N = 1, 2, 4, 6, 8, 10 pieces of the paper arm (``paper_arm(N)``: gravity,
-buoyancy, drag, tip load; ``K`` Gauss points per piece, the Arm default unless
-``--points``), it prints:
+For each thread/compiler configuration (``--modes``; each runs in its own
+sub-process, because XLA reads its settings once, when JAX's CPU backend starts):
 
-- ``compile``: seconds to trace, compile and run the first jitted call;
-- ``call``: one jitted ``forward_dynamics`` call from Python (median of many):
-  mostly dispatch;
-- ``in-loop``: a jitted fixed-step RK4 rollout of 1 s at dt = 1e-3 from the
-  straight rod, divided by its 4000 evaluations (median of repeats): the cost
-  that matters for simulation;
-- ``vmap``: ``jit(vmap(forward_dynamics))`` over 1024 random states: states per
-  second and microseconds per state.
+- ``default``: the environment as given;
+- ``sequential``: ``NPROC=1``: XLA:CPU's intra-op pool has one thread and runs every
+  kernel on the calling thread;
+- ``fast-loops``: ``XLA_FLAGS=--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000``:
+  XLA:CPU compiles a whole ``while``/``scan`` loop (here: the RK4 rollout with every
+  evaluation inside it) into one kernel instead of launching each fused kernel on its
+  own (it skips loops that contain a custom call such as LAPACK's Cholesky);
+- ``sequential+fast-loops``: both.
 
-soromox (PyPI, tud-phi) is timed on the same rollout with its spatial PCS model
-(same N, same number of Gauss points; its model has no drag, buoyancy or tip
-load), in its own interpreter when it is not importable here (``--soromox-python``,
-default ``/tmp/soromox-venv/bin/python`` if present; see docs/performance.md).
-``--sequential`` sets ``NPROC=1`` before JAX starts (for this process and the
-soromox runner): XLA:CPU's intra-op pool then has one thread and runs every
-kernel on the calling thread, which for one small trajectory is faster than
-handing kernels between threads (docs/performance.md). Timings on a shared
+and for the paper arm (``paper_arm(N)``: gravity, buoyancy, drag, tip load) with
+``N`` pieces and ``K`` Gauss points per piece, it measures in one process:
+
+- ``recursion``: :func:`soro_spt.forward_dynamics` (articulated-body recursion, O(N));
+- ``matrix``: ``solve_mass(*mass_and_forces(arm, q, qd))`` (``M`` assembled, LAPACK Cholesky);
+- ``in-loop``: a jitted fixed-step RK4 rollout of 1 s at dt = 1e-3 from the straight
+  rod, divided by its 4000 evaluations; both forms' rollouts timed in interleaved
+  rounds: wall clock (min, and median in the JSON) and process CPU time (min; all
+  threads, so it exceeds the wall clock when XLA's pool runs kernels in parallel, and it
+  is the steadier figure on a loaded machine for the one-thread configurations): the
+  cost that matters for simulation;
+- ``compile``: seconds to trace, compile and run the rollout once;
+- ``call``: one jitted ``forward_dynamics`` call from Python (median): mostly dispatch;
+- ``vmap``: ``jit(vmap(forward_dynamics))`` over 1024 random states, microseconds per state;
+
+then soromox (PyPI, tud-phi) on the same rollout with its spatial PCS model (same
+N and K; its model has no drag, buoyancy or tip load) in the same configuration, in its
+own interpreter (``--soromox-python``, default ``/tmp/soromox-venv/bin/python`` when
+present; docs/performance.md). Without it the comparison is skipped. Timings on a shared
 machine are noisy: compare numbers from one run.
 """
 
@@ -39,36 +50,46 @@ import subprocess
 import sys
 import time
 
-import jax
-
-jax.config.update("jax_enable_x64", True)
-
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-import soro_spt as ss  # noqa: E402
-from soro_spt.arm import DEFAULT_QUADRATURE_POINTS  # noqa: E402
-
-PIECES = (1, 2, 4, 6, 8, 10)
+PIECES = (1, 2, 4, 6, 8, 10, 16)
 DT = 1e-3
-RUNNER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_soromox_runner.py")
+HERE = os.path.dirname(os.path.abspath(__file__))
+RUNNER = os.path.join(HERE, "_soromox_runner.py")
+FAST_LOOPS = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"
+MODES = ("default", "sequential", "fast-loops", "sequential+fast-loops")
 
 
-def _median_time(fn, reps):
-    ts = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
+def mode_environment(mode, base=None):
+    """The environment of a sub-process that runs ``mode`` (see the module docstring)."""
+    env = dict(os.environ if base is None else base)
+    parts = mode.split("+")
+    if "sequential" in parts:
+        env["NPROC"] = "1"  # read by XLA when it sizes the CPU thread pool
+    if "fast-loops" in parts:
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + FAST_LOOPS).strip()
+    return env
 
 
-def rk4_rollout(arm, steps):
-    """Jitted fixed-step RK4 of ``(q, qd)`` over ``steps`` steps of ``DT``."""
+# ---------------------------------------------------------------------------
+# Worker: one configuration, both soro_spt forms (JAX is imported only here)
+# ---------------------------------------------------------------------------
+
+
+def _forward_dynamics_matrix(arm, q, qd):
+    """The assembled-matrix form: ``qdd = M^{-1} s`` with ``(M, s)`` from ``mass_and_forces``
+    and LAPACK's Cholesky (``solve_mass``), O(N^2) blocks + O(N^3) solve."""
+    import soro_spt as ss
+    from soro_spt.dynamics import solve_mass
+
+    return solve_mass(*ss.mass_and_forces(arm, q, qd))
+
+
+def rk4_rollout(arm, steps, fd):
+    """Jitted fixed-step RK4 of ``(q, qd)`` over ``steps`` steps of ``DT`` with ``qdd = fd(arm, q, qd)``."""
+    import jax
 
     def f(y):
         q, qd = y
-        return qd, ss.forward_dynamics(arm, q, qd)
+        return qd, fd(arm, q, qd)
 
     def add(y, k, h):
         return jax.tree.map(lambda a, b: a + h * b, y, k)
@@ -84,23 +105,50 @@ def rk4_rollout(arm, steps):
     return jax.jit(lambda y: jax.lax.scan(step, y, None, length=steps)[0])
 
 
-def measure(n, points, quick):
+def _timed(fn, cpu=False):
+    """Wall seconds of ``fn()`` (and the process CPU seconds, all threads, if ``cpu``), its output."""
+    import jax
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = jax.block_until_ready(fn())
+    wall = time.perf_counter() - t0
+    return ((wall, time.process_time() - c0) if cpu else wall), out
+
+
+def measure(n, points, quick, repeats):
+    """One (N, K): compile, call, in-loop (both forms, interleaved), vmap."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import soro_spt as ss
+
     arm = ss.paper_arm(n, quadrature_points=points)
     q0 = ss.rest_strain(arm)
     qd0 = jnp.zeros_like(q0)
     fd = jax.jit(ss.forward_dynamics)
-
-    t0 = time.perf_counter()
-    jax.block_until_ready(fd(arm, q0, qd0))
-    compile_s = time.perf_counter() - t0
-    call_us = _median_time(lambda: fd(arm, q0, qd0), 50 if quick else 300) * 1e6
+    call_compile_s, _ = _timed(lambda: fd(arm, q0, qd0))
+    call_us = float(np.median([_timed(lambda: fd(arm, q0, qd0))[0] for _ in range(50 if quick else 300)])) * 1e6
 
     steps = 200 if quick else int(round(1.0 / DT))
-    roll = rk4_rollout(arm, steps)
-    jax.block_until_ready(roll((q0, qd0)))
-    loop_s = _median_time(lambda: roll((q0, qd0)), 3 if quick else 7)
-    final = roll((q0, qd0))[0]
-    finite = bool(jnp.all(jnp.isfinite(final)))
+    forms = {"recursion": ss.forward_dynamics, "matrix": _forward_dynamics_matrix}
+    rolls, out = {}, {"N": n, "points": points, "call_compile_s": call_compile_s, "call_us": call_us}
+    finals = {}
+    for name, f in forms.items():
+        rolls[name] = rk4_rollout(arm, steps, f)
+        out[f"{name}_compile_s"], finals[name] = _timed(lambda: rolls[name]((q0, qd0)))
+    times = {name: [] for name in forms}
+    for _ in range(repeats):
+        for name in forms:
+            times[name].append(_timed(lambda: rolls[name]((q0, qd0)), cpu=True)[0])
+    per = 1e6 / (4 * steps)
+    for name in forms:
+        wall, cpu = np.array(times[name]).T * per
+        out[f"{name}_us"], out[f"{name}_median_us"] = float(np.min(wall)), float(np.median(wall))
+        out[f"{name}_cpu_us"] = float(np.min(cpu))
+    qa, qb = finals["recursion"][0], finals["matrix"][0]
+    out["rollout_finite"] = bool(jnp.all(jnp.isfinite(qa)))
+    out["rollouts_rel_diff"] = float(jnp.max(jnp.abs(qa - qb)) / jnp.max(jnp.abs(qb - q0)))
 
     batch = 128 if quick else 1024
     rng = np.random.default_rng(0)
@@ -108,74 +156,154 @@ def measure(n, points, quick):
     qds = jnp.asarray(rng.normal(size=(batch, arm.dof)))
     fv = jax.jit(jax.vmap(lambda q, qd: ss.forward_dynamics(arm, q, qd)))
     jax.block_until_ready(fv(qs, qds))
-    vmap_s = _median_time(lambda: fv(qs, qds), 3 if quick else 7)
-    return {"N": n, "points": points, "compile_s": compile_s, "call_us": call_us,
-            "in_loop_us": loop_s / (4 * steps) * 1e6, "rollout_finite": finite,
-            "vmap_batch": batch, "vmap_states_per_s": batch / vmap_s,
-            "vmap_us_per_state": vmap_s / batch * 1e6}
+    vmap_s = float(np.median([_timed(lambda: fv(qs, qds))[0] for _ in range(3 if quick else 7)]))
+    out["vmap_batch"], out["vmap_us_per_state"] = batch, vmap_s / batch * 1e6
+    return out
 
 
-def soromox_results(pieces, points, quick, python):
-    """soromox's in-loop cost, or ``None`` (with the reason printed) when unavailable."""
-    if importlib.util.find_spec("soromox") is not None:
+def worker(pieces, points, quick, repeats):
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jaxlib
+
+    results = [measure(n, k, quick, repeats) for k in points for n in pieces]
+    return {"jax": jax.__version__, "jaxlib": jaxlib.__version__, "results": results}
+
+
+# ---------------------------------------------------------------------------
+# Orchestration: one sub-process per configuration, soromox after it
+# ---------------------------------------------------------------------------
+
+
+def _run_json(cmd, env):
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True, timeout=7200, env=env, cwd=os.path.dirname(HERE))
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def soromox_results(pieces, points, quick, repeats, python, env):
+    """soromox's in-loop cost per (N, K), or ``None`` (with the reason printed)."""
+    if python is None and importlib.util.find_spec("soromox") is not None:
         python = sys.executable
-    elif python is None or not os.path.exists(python):
-        print("soromox: skipped (not importable here; pass --soromox-python, "
-              "see docs/performance.md)")
+    if python is None or not os.path.exists(python):
+        print("soromox: skipped (not importable here; pass --soromox-python, see docs/performance.md)")
         return None
-    cmd = [python, RUNNER, *map(str, pieces), "--points", str(points)] + (["--quick"] if quick else [])
-    try:
-        out = subprocess.run(cmd, capture_output=True, text=True, check=True, timeout=3600)
-    except (subprocess.CalledProcessError, subprocess.TimeoutExpired) as err:
-        print(f"soromox: skipped (runner failed: {err})")
-        return None
-    info = json.loads(out.stdout.strip().splitlines()[-1])
-    print(f"soromox {info['version']} (jax {info['jax']}) via {python}")
-    return {r["N"]: r for r in info["results"]}
+    results = {}
+    for k in points:
+        cmd = [python, RUNNER, *map(str, pieces), "--points", str(k), "--repeats", str(repeats)]
+        try:
+            info = _run_json(cmd + (["--quick"] if quick else []), env)
+        except (subprocess.CalledProcessError, subprocess.TimeoutExpired) as err:
+            print(f"soromox: skipped (runner failed: {err})")
+            return None
+        results.update({(r["N"], k): r for r in info["results"]})
+    results["version"], results["jax"] = info["version"], info["jax"]
+    return results
+
+
+def run_mode(mode, a):
+    env = mode_environment(mode)
+    cmd = [sys.executable, "-m", "benchmarks.bench_dynamics", "--worker", "--repeats", str(a.repeats),
+           "--pieces", *map(str, a.pieces), "--points", *map(str, a.points)] + (["--quick"] if a.quick else [])
+    ours = _run_json(cmd, env)
+    peer = soromox_results(a.pieces, a.points, a.quick, a.repeats, a.soromox_python, env)
+    rows = []
+    for r in ours["results"]:
+        p = None if peer is None else peer.get((r["N"], r["points"]))
+        if p is not None:
+            r["soromox_us"], r["soromox_median_us"] = p["in_loop_min_us"], p["in_loop_us"]
+            r["soromox_cpu_us"], r["soromox_compile_s"] = p["in_loop_cpu_us"], p["compile_s"]
+        rows.append(dict(r, mode=mode))
+    versions = {"jax": ours["jax"], "jaxlib": ours["jaxlib"],
+                "soromox": None if peer is None else peer["version"]}
+    return rows, versions
+
+
+def _print_table(rows):
+    """Per configuration and (N, K): wall (min of the rounds) and CPU time per evaluation, ratios."""
+    print(f"{'':>21} {'':>3} {'':>2} | {'recursion':^13} | {'matrix':^13} | {'soromox':^13} | "
+          f"{'soromox/rec.':^11} | {'soromox/mat.':^11} | {'compile s':^14} |")
+    print(f"{'mode':>21} {'N':>3} {'K':>2} | {'wall':>6} {'cpu':>6} | {'wall':>6} {'cpu':>6} | {'wall':>6} {'cpu':>6} | "
+          f"{'wall':>5} {'cpu':>5} | {'wall':>5} {'cpu':>5} | {'rec':>4} {'mat':>4} {'sx':>4} | "
+          f"{'call us':>7} {'vmap us':>7}")
+    nan = float("nan")
+    for r in rows:
+        sx, sxc = r.get("soromox_us", nan), r.get("soromox_cpu_us", nan)
+        line = (f"{r['mode']:>21} {r['N']:>3} {r['points']:>2} | {r['recursion_us']:>6.1f} {r['recursion_cpu_us']:>6.1f} | "
+                f"{r['matrix_us']:>6.1f} {r['matrix_cpu_us']:>6.1f} | {sx:>6.1f} {sxc:>6.1f} | "
+                f"{sx / r['recursion_us']:>5.1f} {sxc / r['recursion_cpu_us']:>5.1f} | "
+                f"{sx / r['matrix_us']:>5.1f} {sxc / r['matrix_cpu_us']:>5.1f} | "
+                f"{r['recursion_compile_s']:>4.0f} {r['matrix_compile_s']:>4.0f} {r.get('soromox_compile_s', nan):>4.0f} | "
+                f"{r['call_us']:>7.1f} {r['vmap_us_per_state']:>7.2f}")
+        if not r["rollout_finite"] or r["rollouts_rel_diff"] > 1e-8:
+            line += f"  (rollout finite: {r['rollout_finite']}, rel. diff {r['rollouts_rel_diff']:.1e})"
+        print(line)
+
+
+def _print_best(rows):
+    """Per (N, K): each library at its best configuration (wall clock)."""
+    if len({r["mode"] for r in rows}) < 2 or not any("soromox_us" in r for r in rows):
+        return
+    print("\neach library at its best configuration (min wall time over the modes):")
+    print(f"{'N':>3} {'K':>2} {'recursion us':>12} {'mode':>21} {'soromox us':>10} {'mode':>21} {'ratio':>6}")
+    for key in sorted({(r["N"], r["points"]) for r in rows}):
+        sel = [r for r in rows if (r["N"], r["points"]) == key and "soromox_us" in r]
+        if not sel:
+            continue
+        ours = min(sel, key=lambda r: r["recursion_us"])
+        peer = min(sel, key=lambda r: r["soromox_us"])
+        print(f"{key[0]:>3} {key[1]:>2} {ours['recursion_us']:>12.2f} {ours['mode']:>21} "
+              f"{peer['soromox_us']:>10.1f} {peer['mode']:>21} {peer['soromox_us'] / ours['recursion_us']:>6.1f}")
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_dynamics", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="N = 1, 6 only, short rollouts, batch 128")
     ap.add_argument("--json", help="write the results to this file")
-    ap.add_argument("--points", type=int, default=DEFAULT_QUADRATURE_POINTS,
+    ap.add_argument("--pieces", type=int, nargs="+", default=None, help=f"numbers of pieces (default {PIECES})")
+    ap.add_argument("--points", type=int, nargs="+", default=None,
                     help="Gauss points per piece (default: the Arm default)")
+    ap.add_argument("--modes", nargs="+", choices=MODES, default=None,
+                    help="configurations, each in its own process (default: default sequential fast-loops)")
+    ap.add_argument("--fast-loops", action=argparse.BooleanOptionalAction, default=None,
+                    help="only the fast-loops configuration (with --sequential: both settings) / leave it out")
+    ap.add_argument("--sequential", action="store_true", help="only NPROC=1 (see --fast-loops)")
+    ap.add_argument("--repeats", type=int, default=None, help="interleaved timing rounds (default 7, --quick 3)")
     default_py = "/tmp/soromox-venv/bin/python"
     ap.add_argument("--soromox-python", default=default_py if os.path.exists(default_py) else None,
                     help="interpreter that has soromox installed")
-    ap.add_argument("--sequential", action="store_true",
-                    help="NPROC=1: XLA:CPU runs kernels on the calling thread (both libraries)")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
-    if a.sequential:
-        from jax._src import xla_bridge
-        if xla_bridge.backends_are_initialized():
-            raise RuntimeError("--sequential must take effect before JAX's CPU backend starts")
-        os.environ["NPROC"] = "1"  # read by XLA when it sizes the CPU thread pool
-    pieces = (1, 6) if a.quick else PIECES
-    note = (f"{datetime.date.today()} | {platform.processor() or platform.machine()}, "
-            f"{os.cpu_count()} cores | jax {jax.__version__} ({jax.devices()[0].platform}) | "
-            f"x64 | K = {a.points} Gauss points per piece | NPROC={os.environ.get('NPROC', 'unset')}")
-    print(note)
-    ours = [measure(n, a.points, a.quick) for n in pieces]
-    peer = soromox_results(pieces, a.points, a.quick, a.soromox_python)
-    head = (f"{'N':>3} {'compile s':>9} {'call us':>8} {'in-loop us':>10} "
-            f"{'vmap us/state':>13} {'vmap states/s':>13}")
-    if peer:
-        head += f" {'soromox in-loop us':>18} {'ratio':>6}"
-    print(head)
-    for r in ours:
-        line = (f"{r['N']:>3} {r['compile_s']:>9.2f} {r['call_us']:>8.1f} {r['in_loop_us']:>10.2f} "
-                f"{r['vmap_us_per_state']:>13.2f} {r['vmap_states_per_s']:>13.0f}")
-        if peer and r["N"] in peer:
-            p = peer[r["N"]]["in_loop_us"]
-            r["soromox_in_loop_us"] = p
-            line += f" {p:>18.1f} {p / r['in_loop_us']:>6.1f}"
-        if not r["rollout_finite"]:
-            line += "  (rollout not finite)"
-        print(line)
+    if a.points is None:
+        from soro_spt.arm import DEFAULT_QUADRATURE_POINTS
+        a.points = [DEFAULT_QUADRATURE_POINTS]
+    a.pieces = a.pieces or ([1, 6] if a.quick else list(PIECES))
+    a.repeats = a.repeats or (3 if a.quick else 7)
+    if a.worker:
+        print(json.dumps(worker(a.pieces, a.points, a.quick, a.repeats)))
+        return
+    if a.modes is None:
+        if a.sequential or a.fast_loops:
+            a.modes = ["+".join(m for m, on in (("sequential", a.sequential), ("fast-loops", a.fast_loops)) if on)]
+        else:
+            a.modes = ["default", "sequential"] + ([] if a.fast_loops is False else ["fast-loops"])
+    note = (f"{datetime.date.today()} | {platform.processor() or platform.machine()}, {os.cpu_count()} cores | "
+            f"x64 | paper_arm(N), K Gauss points per piece | RK4 in-loop, min of {a.repeats} interleaved rounds")
+    print(note, flush=True)
+    rows, versions = [], {}
+    for mode in a.modes:
+        t0 = time.perf_counter()
+        r, versions = run_mode(mode, a)
+        rows += r
+        print(f"mode {mode}: {time.perf_counter() - t0:.0f} s (jax {versions['jax']}, jaxlib {versions['jaxlib']}, "
+              f"soromox {versions['soromox']})", flush=True)
+    _print_table(rows)
+    _print_best(rows)
     if a.json:
-        with open(a.json, "w") as fh:
-            json.dump({"note": note, "soro_spt": ours, "soromox": peer}, fh, indent=1)
+        from experiments import _common
+        _common.write_json(a.json, {"note": note, "versions": versions, "fast_loops_flag": FAST_LOOPS,
+                                    "rows": rows})
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
+from . import articulated
 from . import pointwise as pw
 from .arm import Arm, rest_strain
 from .kinematics import check_strain, chain, local_kinematics
@@ -67,17 +68,25 @@ def _point_wrenches(arm: Arm, local, frames):
     return pw.vector_factor(_weights(arm)) * (external - inertial)
 
 
-def _generalised_forces(arm: Arm, local, frames, W):
-    """``sum_x b^T W`` + ``S_n^T`` (wrenches of all later pieces + tip load), (N, 6)."""
+def _piece_wrenches(local, frames, W):
+    """Per piece: ``sum_x b^T W`` (N, 6) and its points' wrench in the base frame,
+    ``Ad^{-T}_{G_{n-1}} sum_x Ad^{-T}_{g(x)} W(x)`` (N, 6, 1)."""
     Xb, Yb = local.Xb[..., :-1], local.Yb[..., :-1]
     own = pw.vstack(pw.matvec_t(Xb, W[..., :3, :]) + pw.matvec_t(Yb, W[..., 3:, :]), pw.matvec_t(Xb, W[..., 3:, :])).sum(-1)
-    # Each piece's wrench in the base frame: Ad^{-T}_{G_{n-1}} sum_x Ad^{-T}_{g(x)} W(x).
     Wp = pw.wrench_to_parent(local.R[..., :-1], local.p[..., :-1], W).sum(-1, keepdims=True)
-    Fs = pw.wrench_to_parent(frames.RG, frames.pG, Wp)
-    RGt, pGt = frames.tip
+    return own, pw.wrench_to_parent(frames.RG, frames.pG, Wp)
+
+
+def _tip_wrench(arm: Arm, frames):
+    """The tip load as a wrench in the base frame, ``[p(L) x f_tip; f_tip]``, (6, 1)."""
     f_tip = arm.tip_force[:, None]
-    tip = pw.vstack(pw.cross(pGt, f_tip), f_tip)
-    after = jnp.cumsum(Fs[::-1], 0)[::-1] - Fs + tip  # wrench of pieces > n, base frame
+    return pw.vstack(pw.cross(frames.tip[1], f_tip), f_tip)
+
+
+def _generalised_forces(arm: Arm, local, frames, W):
+    """``sum_x b^T W`` + ``S_n^T`` (wrenches of all later pieces + tip load), (N, 6)."""
+    own, Fs = _piece_wrenches(local, frames, W)
+    after = jnp.cumsum(Fs[::-1], 0)[::-1] - Fs + _tip_wrench(arm, frames)  # wrench of pieces > n, base frame
     Sa, Sc = _distal_blocks(local, frames)
     projected = pw.vstack(pw.matvec_t(Sa, after[..., :3, :]) + pw.matvec_t(Sc, after[..., 3:, :]),
                       pw.matvec_t(Sa, after[..., 3:, :]))
@@ -130,8 +139,10 @@ def _piece_inertias(arm: Arm, local):
     return inertia, coupling, own
 
 
-def _mass(arm: Arm, local, frames):
-    N = arm.num_pieces
+def _base_frame_inertias(arm: Arm, local, frames):
+    """Per piece, in the base frame: its spatial inertia ``Is_n = Z I_n Z^T`` and coupling
+    ``Z C_n`` with ``Z = Ad^{-T}_{G_{n-1}}``, and its own block ``D_n``; each (N, 6, 6, 1)
+    (``I_n``, ``C_n``, ``D_n`` from :func:`_piece_inertias`)."""
     inertia, coupling, own = _piece_inertias(arm, local)
     RG, pGh = frames.RG, pw.skew(frames.pG)
     # Is = Z I Z^T and Z C with Z = Ad^{-T}_G = [[RG, pG^ RG], [0, RG]].
@@ -140,7 +151,12 @@ def _mass(arm: Arm, local, frames):
     BpC = B + pw.matmul(pGh, C)
     Is = pw.block_matrix(A + pw.matmul(pGh, pw.transpose(B)) - pw.matmul(BpC, pGh), BpC, pw.transpose(BpC), C)
     Z = pw.block_matrix(RG, pw.matmul(pGh, RG), jnp.zeros_like(RG), RG)
-    ZC = pw.matmul(Z, coupling)
+    return Is, pw.matmul(Z, coupling), own
+
+
+def _mass(arm: Arm, local, frames):
+    N = arm.num_pieces
+    Is, ZC, own = _base_frame_inertias(arm, local, frames)
     Sa, Sc = _distal_blocks(local, frames)
     S = pw.block_matrix(Sa, jnp.zeros_like(Sa), Sc, Sa)
     Ic = jnp.cumsum(Is[::-1], 0)[::-1] - Is  # inertia of pieces > n, base frame
@@ -156,9 +172,14 @@ def _mass(arm: Arm, local, frames):
     return upper + upper.T + diag + own_full
 
 
+def _elastic_viscous(arm: Arm, q, qd):
+    """``-K (q - q*) - Y qd``, (6N,)."""
+    return -arm.stiffness * (q - rest_strain(arm)) - arm.damping * qd
+
+
 def _forces(arm: Arm, q, qd, local, frames):
     Q = _generalised_forces(arm, local, frames, _point_wrenches(arm, local, frames))
-    return Q.reshape(-1) - arm.stiffness * (q - rest_strain(arm)) - arm.damping * qd
+    return Q.reshape(-1) + _elastic_viscous(arm, q, qd)
 
 
 def mass_matrix(arm: Arm, q) -> jax.Array:
@@ -194,13 +215,28 @@ def solve_mass(M, b):
 
 
 def forward_dynamics(arm: Arm, q, qd, u=None) -> jax.Array:
-    """Generalised accelerations ``qdd = M^{-1} (s + u)``, (6N,). ``u`` defaults to 0."""
+    r"""Generalised accelerations ``qdd = M(q)^{-1} (s(q, qd) + u)``, (6N,). ``u`` defaults to 0.
+
+    Solved by the articulated-body recursion of :mod:`soro_spt.articulated` (a
+    tip-to-base pass with one 6x6 SPD solve per piece, then a base-to-tip pass),
+    O(N K), without forming ``M``; it equals ``solve_mass(*mass_and_forces(arm, q, qd))``
+    (plus ``u``) to round-off (``tests/test_articulated.py``).
+
+    **Arguments:** ``q``, ``qd``, ``u``: (6N,) strains, strain rates, generalised control forces.
+    """
     q, qd = check_strain(arm, q), check_strain(arm, qd, "qd")
     warn_if_float32(q)
-    M, s = _mass_and_forces(arm, q, qd)
+    local = local_kinematics(arm, q, qd)
+    frames = chain(local)
+    own, wrench = _piece_wrenches(local, frames, _point_wrenches(arm, local, frames))
+    tau = _elastic_viscous(arm, q, qd)
     if u is not None:
-        s = s + check_strain(arm, u, "u")
-    return solve_mass(M, s)
+        tau = tau + check_strain(arm, u, "u")
+    Is, ZC, D = (a[..., 0] for a in _base_frame_inertias(arm, local, frames))
+    force = (own + tau.reshape(arm.num_pieces, 6))[..., None]
+    qdd = articulated.accelerations(Is, ZC, D, _distal_blocks(local, frames), wrench, force,
+                                    _tip_wrench(arm, frames))
+    return qdd.reshape(-1)
 
 
 def potential_energy(arm: Arm, q) -> jax.Array:

@@ -1,0 +1,135 @@
+"""forward_dynamics (articulated-body recursion, soro_spt.articulated) against the
+matrix form M^{-1} (s + u) (assembled M, Cholesky): values, derivatives, the straight rod."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import soro_spt as ss
+from soro_spt import articulated
+from soro_spt.dynamics import solve_mass
+from soro_spt.reference import dynamics_terms
+from soro_spt.reference.cases import bent_state
+
+EPS = np.finfo(np.float64).eps
+BENDS = (0.0, 1e-7, 0.5, 1.5, 2.5, 3.0)  # rad per piece; >= 2 puts points on the closed-form branch
+
+
+def _arm(n, points):
+    """Every force on: gravity, buoyancy, normal and tangential drag, added mass, a 3-D tip
+    load; unequal pieces. Few Gauss points: the recursion does not depend on their number."""
+    return ss.paper_arm(n, quadrature_points=points, added_mass=0.5, drag_tangent=0.3,
+                        tip_force=(3.0, 10.0, -4.0), piece_length=np.linspace(0.3, 0.5, n))
+
+
+def _matrix_solve(arm, q, qd, u):
+    """The matrix form: ``M^{-1} (s + u)`` with ``M`` assembled, by Cholesky."""
+    M, s = ss.mass_and_forces(arm, q, qd)
+    return solve_mass(M, s + u)
+
+
+@eqx.filter_jit
+def _both(arm, q, qd, u):
+    """Recursion with and without u, the Cholesky solve, and (M, s): one compilation per shape."""
+    M, s = ss.mass_and_forces(arm, q, qd)
+    return (ss.forward_dynamics(arm, q, qd), ss.forward_dynamics(arm, q, qd, u),
+            _matrix_solve(arm, q, qd, u), M, s)
+
+
+def _rel(a, b):
+    return float(jnp.max(jnp.abs(a - b)) / jnp.max(jnp.abs(b)))
+
+
+@pytest.mark.parametrize("n,points", [(1, 2), (2, 2), (3, 3), (6, 2), (16, 2)])
+def test_recursion_equals_the_matrix_solve(n, points):
+    """Over bends 0 ... 3 rad per piece, with and without u:
+
+    - backward error: ``M qdd - (s + u)`` is round-off of ``M qdd`` (<= 1e-14 of
+      ``|M| |qdd|``; measured <= 7e-16 for N <= 16), so the recursion solves the same
+      system as the Cholesky solve, independently of the conditioning;
+    - forward: the two solutions differ by <= 1e-12 relative, or by ``cond(M) eps / 2``
+      when that is larger (``cond(M)`` grows from ~4e2 at N = 1 to ~7e5 at N = 16; two
+      backward-stable solves of one system can differ by ~``cond(M)`` times their backward
+      errors; measured <= 0.09 ``cond(M) eps``, and both matrix forms differ from each
+      other by as much).
+    """
+    arm = _arm(n, points)
+    rng = np.random.default_rng(n)
+    for seed, bend in enumerate(BENDS):
+        q, qd = bent_state(arm, bend, seed)
+        u = jnp.asarray(20 * rng.normal(size=arm.dof))
+        free, forced, matrix, M, s = _both(arm, q, qd, u)
+        scale = float(jnp.max(jnp.abs(M)))
+        for qdd, rhs in ((free, s), (forced, s + u)):
+            residual = float(jnp.max(jnp.abs(M @ qdd - rhs)))
+            assert residual <= 1e-14 * scale * float(jnp.max(jnp.abs(qdd))), (bend, residual)
+        tol = max(1e-12, 0.5 * EPS * float(jnp.linalg.cond(M)))
+        assert _rel(forced, matrix) <= tol, (bend, _rel(forced, matrix), tol)
+        assert _rel(free, jnp.linalg.solve(M, s)) <= tol, bend
+        assert _rel(forced, free) > 1e-3  # u really reached the recursion
+
+
+def test_recursion_equals_the_reference_matrix_form():
+    """Against ``reference.dynamics_terms`` (full Jacobians, O(N^3 K), its own M and s)."""
+    arm = _arm(3, 3)
+    q, qd = bent_state(arm, 2.5, seed=5)
+    u = jnp.linspace(-30.0, 30.0, arm.dof)
+    T = eqx.filter_jit(dynamics_terms)(arm, q, qd)
+    qdd = _both(arm, q, qd, u)[1]  # compiled for this shape above
+    assert _rel(qdd, jnp.linalg.solve(T.M, T.s + u)) <= 1e-12  # cond(M) ~1e4 (measured 4e-14)
+
+
+def test_spd_solve():
+    """The unrolled Cholesky solve against numpy on random SPD systems, cond up to ~1e8."""
+    rng = np.random.default_rng(0)
+    solve = jax.jit(articulated.spd_solve)
+    for decades in (0, 4, 8):
+        Q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+        A = Q @ np.diag(np.logspace(0, decades, 6)) @ Q.T
+        B = rng.normal(size=(6, 7))
+        x = np.asarray(solve(jnp.asarray(A), jnp.asarray(B)))
+        np.testing.assert_allclose(A @ x, B, rtol=0, atol=1e-14 * np.abs(A).max() * np.abs(x).max())
+        ref = np.linalg.solve(A, B)
+        assert np.abs(x - ref).max() <= 10 * EPS * 10.0**decades * np.abs(ref).max()
+
+
+@eqx.filter_jit
+def _derivatives(fd, arm, q, qd, u, dq, dqd, du, w):
+    """qdd, its jvp along (dq, dqd, du) and its vjp with w w.r.t. (arm, q, qd, u), for one
+    implementation ``fd``: one compilation each."""
+    qdd, tangent = jax.jvp(lambda q, qd, u: fd(arm, q, qd, u), (q, qd, u), (dq, dqd, du))
+    _, pullback = jax.vjp(fd, arm, q, qd, u)
+    return qdd, tangent, pullback(w)
+
+
+DERIVATIVE_ARM = _arm(2, 2)
+STRAIGHT = ss.rest_strain(DERIVATIVE_ARM)
+
+
+@pytest.mark.parametrize("state", ["bent", "straight at rest", "straight, stretching"])
+def test_jvp_and_vjp_equal_those_of_the_matrix_solve(state):
+    """Derivatives of qdd through the recursion equal those through the Cholesky solve, for
+    q, qd, u and every array parameter of the arm; all finite at the straight rod, where
+    |k| = 0 (series branch of every coefficient) and, at rest, the drag's |v| = 0.
+    The derivative of a solve carries cond(M) (~1e3 here) too: tolerance 1e-10 relative
+    (measured <= 1e-13)."""
+    arm = DERIVATIVE_ARM
+    rng = np.random.default_rng(7)
+    q, qd = {"bent": bent_state(arm, 2.0, seed=3), "straight at rest": (STRAIGHT, jnp.zeros(arm.dof)),
+             "straight, stretching": (STRAIGHT, jnp.zeros(arm.dof).at[3].set(0.2))}[state]
+    u, dq, dqd, du, w = (jnp.asarray(rng.normal(size=arm.dof)) for _ in range(5))
+    (v1, t1, g1), (v2, t2, g2) = (_derivatives(fd, arm, q, qd, u, dq, dqd, du, w)
+                                  for fd in (ss.forward_dynamics, _matrix_solve))
+    assert _rel(v1, v2) <= 1e-12
+    assert _rel(t1, t2) <= 1e-10
+    leaves1, leaves2 = jax.tree.leaves(g1), jax.tree.leaves(g2)
+    assert len(leaves1) == len(leaves2) > 4
+    for a, b in zip(leaves1, leaves2):
+        assert bool(jnp.all(jnp.isfinite(a)))
+        scale = float(jnp.max(jnp.abs(b)))
+        if scale == 0.0:  # a parameter that does not enter this state (zero in both)
+            assert float(jnp.max(jnp.abs(a))) <= 1e-14
+        else:
+            assert _rel(a, b) <= 1e-10, (a, b)
