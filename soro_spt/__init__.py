@@ -28,6 +28,8 @@ from .control import SPTController as SPTController
 from .control import Trajectory as Trajectory
 from .control import Controller as Controller
 from .control import PDController as PDController
+from .control import ComputedTorqueController as ComputedTorqueController
+from .control import RobustStrainRegulator as RobustStrainRegulator
 from .terms import ModelTerms as ModelTerms
 from .simulate import Noise as Noise
 from .simulate import SimulationError as SimulationError

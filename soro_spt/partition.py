@@ -1,4 +1,4 @@
-r"""The fast/slow split of the pieces (docs/controllers.md, "Partition").
+r"""The fast/slow split of the pieces (docs/controllers.md, "Derivation").
 
 The user names the fast pieces ``F`` and the slow pieces ``S`` (disjoint, both
 non-empty, together all pieces; default: the first ``n_f`` proximal pieces are

@@ -6,7 +6,11 @@ r"""Strain-regulation controllers under one sampled-controller protocol.
 - :mod:`~soro_spt.control.backstepping`: the backstepping template and the fast and
   slow subsystem gains;
 - :mod:`~soro_spt.control.spt`: :class:`SPTController`, the paper's two-rate law;
-- :mod:`~soro_spt.control.pd`: :class:`PDController`, the single-layer baseline.
+- :mod:`~soro_spt.control.pd`: :class:`PDController`, the single-layer baseline;
+- :mod:`~soro_spt.control.computed_torque`: :class:`ComputedTorqueController`, single-rate
+  computed torque with SPT's poles;
+- :mod:`~soro_spt.control.robust`: :class:`RobustStrainRegulator`, two-rate PD+ with
+  integral action that keeps the arm's elastic and viscous forces.
 
 Gains are array leaves (``jax.vmap``/``jax.grad`` reach them); build batches with
 ``eqx.filter_vmap`` over the constructors. Derivations: docs/controllers.md.
@@ -17,10 +21,14 @@ from .backstepping import SlowBackstepping as SlowBackstepping
 from .backstepping import backstepping_acceleration as backstepping_acceleration
 from .backstepping import backstepping_dissipation as backstepping_dissipation
 from .backstepping import backstepping_lyapunov as backstepping_lyapunov
+from .computed_torque import ComputedTorqueController as ComputedTorqueController
+from .computed_torque import ComputedTorqueHeld as ComputedTorqueHeld
 from .pd import PDController as PDController
 from .pd import gravity_and_tip as gravity_and_tip
 from .protocol import Controller as Controller
 from .references import SetPoint as SetPoint
+from .robust import RobustHeld as RobustHeld
+from .robust import RobustStrainRegulator as RobustStrainRegulator
 from .references import Trajectory as Trajectory
 from .references import check_reference as check_reference
 from .references import tracking_errors as tracking_errors

@@ -1,0 +1,307 @@
+"""The robustness box: one controller against errors in its own model of the arm.
+
+The plant is the paper's arm; the controller's model (``simulate(..., model=...)``)
+has Young's modulus and viscosity off by +-20 %, density and tip load by +-10 %:
+each singly (8 members), at the 16 corners, and exact (25 members), run as one
+vmapped batch (``eqx.filter_vmap`` over the model arms) from the straight rod at rest
+to the configuration's set point. The controller's gains are designed on its model
+(the robust regulator shapes them from the model's inertia and gravity stiffness).
+
+    python -m experiments.robust_box                        # robust, experiment 1, torque hold
+    python -m experiments.robust_box --experiment 2
+    python -m experiments.robust_box --controller spt --hold acceleration --t1 10
+    python -m experiments.robust_box --gain omega=4 --gain ki=0.5 --members nominal singles
+    python -m experiments.robust_box --spectral-radius --members nominal
+
+Prints per member: status, final error, settling time (2 % of the initial error,
+held for >= 2 s to the end), peak error and peak torque; a summary line (members
+settled, slowest settling, worst final error). ``--spectral-radius``: the spectral
+radius of the linearised closed loop over one slow period at the target (Jacobian
+of the one-period ``simulate`` map in (q, qd, integral states), the integrals at their
+fixed point for the member's model; other controllers: the exact model only),
+instead of the runs.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+from experiments import cli, paper, records
+
+NAME = "robust_box"
+EXPERIMENTS = {1: paper.EXPERIMENT_1, 2: paper.EXPERIMENT_2}
+#: Relative model errors of the box: Young's modulus, viscosity, density, tip load.
+DELTAS = dict(young=0.2, viscosity=0.2, density=0.1, tip=0.1)
+GROUPS = ("nominal", "singles", "corners")
+SOLVER = dict(rtol=1e-6, atol=1e-8, max_steps=4096)
+#: Design choices among the gains (static: a new program for each value).
+STATIC_GAINS = ("feedforward_rate", "damping", "coupled")
+QUICK_COST = ("experiment 1, the exact model and the two density errors only; about 3 min "
+              "on a busy 2-core CPU, mostly compilation")
+
+
+def members(groups=GROUPS):
+    """``[(name, {young, viscosity, density, tip}: relative error)]`` of the chosen groups."""
+    zero = dict.fromkeys(DELTAS, 0.0)
+    out = []
+    if "nominal" in groups:
+        out.append(("exact", dict(zero)))
+    if "singles" in groups:
+        for key, d in DELTAS.items():
+            for sign in (1, -1):
+                out.append((f"{key} {'+-'[sign < 0]}{100 * d:g}%", dict(zero, **{key: sign * d})))
+    if "corners" in groups:
+        for signs in itertools.product((1, -1), repeat=len(DELTAS)):
+            name = "corner " + "".join("+-"[s < 0] for s in signs)
+            out.append((name, {k: s * d for (k, d), s in zip(DELTAS.items(), signs)}))
+    return out
+
+
+def model_arm(pieces, delta):
+    """The controller's model: the paper arm with relative errors ``delta`` (traceable)."""
+    import jax.numpy as jnp
+
+    import soro_spt
+
+    nominal = soro_spt.paper_arm(pieces)
+    tip = nominal.tip_force * (1 + delta["tip"])
+    return soro_spt.paper_arm(pieces, young=nominal.young * (1 + delta["young"]),
+                              viscosity=nominal.viscosity * (1 + delta["viscosity"]),
+                              density=nominal.density * (1 + delta["density"]),
+                              tip_force=jnp.asarray(tip))
+
+
+def _arguments():
+    from experiments import controllers
+
+    ap = cli.parser(f"experiments.{NAME}", __doc__, quick=QUICK_COST)
+    ap.add_argument("--controller", choices=sorted(controllers.CONTROLLERS), default="robust",
+                    help="the control law (experiments/controllers.py; default %(default)s)")
+    ap.add_argument("--experiment", type=int, choices=sorted(EXPERIMENTS), default=1,
+                    help="the paper's configuration (experiments/paper.py; default %(default)s)")
+    ap.add_argument("--hold", choices=["acceleration", "torque"], default="torque",
+                    help="what the sampler holds between samples (default %(default)s)")
+    ap.add_argument("--t1", type=cli.positive, default=20.0, metavar="S",
+                    help="horizon, s (default %(default)s)")
+    ap.add_argument("--h-fast", type=cli.positive, default=None, metavar="S",
+                    help="fast period, s (default the configuration's, 0.01)")
+    ap.add_argument("--slow-every", type=cli.positive_int, default=None, metavar="M",
+                    help="slow period in fast periods (default the configuration's, 10)")
+    ap.add_argument("--members", nargs="+", choices=GROUPS, default=list(GROUPS),
+                    help="which members of the box (default all 25)")
+    ap.add_argument("--gain", action="append", default=[], metavar="KEY=VALUE",
+                    help="a gain of the controller (experiments/controllers.py), repeatable")
+    ap.add_argument("--spectral-radius", action="store_true",
+                    help="spectral radius of the linearised one-slow-period map at the target "
+                         "(torque hold) instead of the runs")
+    return ap
+
+
+def _gains(items):
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise cli.CliError(f"--gain: expected KEY=VALUE, got {item!r}")
+        try:
+            out[key] = float(value)
+        except ValueError:  # a design choice by name, e.g. feedforward_rate=slow
+            out[key] = value
+    return out
+
+
+def _controller(name, cfg, partition, gains, model):
+    from experiments import controllers
+
+    extra = dict(model=model) if name == "robust" else {}
+    return controllers.make(name, cfg, partition, **extra, **gains)
+
+
+def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every):
+    """All members as one vmapped batch: ``(per-member numbers as arrays, wall times)``."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    import soro_spt
+    from soro_spt import measures
+
+    arm, partition, ref = paper.setup(cfg)
+    batch = {k: jnp.asarray([d[k] for d in deltas]) for k in DELTAS}
+
+    numbers = {k: jnp.asarray(v) for k, v in gains.items()
+               if isinstance(v, float) and k not in STATIC_GAINS}
+    choices = {k: v for k, v in gains.items() if k not in numbers}
+
+    def member(delta, numbers):  # numeric gains traced: one executable for any values
+        model = model_arm(cfg["pieces"], delta)
+        ctrl = _controller(name, cfg, partition, dict(choices, **numbers), model)
+        sol = soro_spt.simulate(arm, ctrl, ref, t1=t1, h_fast=h_fast, slow_every=slow_every,
+                                hold=hold, model=model, throw=False, **SOLVER)
+        m = records.metrics(sol, ref)
+        return dict(m, status=sol.status, peak_error=jnp.max(measures.strain_error(sol, ref)),
+                    steps=jnp.sum(sol.num_steps), failure_time=sol.failure_time)
+
+    fn = eqx.filter_jit(eqx.filter_vmap(member, in_axes=(0, None)))
+    t0 = time.perf_counter()
+    print(f"compiling {len(deltas)} members ...", end="", flush=True)
+    compiled = fn.lower(batch, numbers).compile()
+    compile_time = time.perf_counter() - t0
+    print(f" ({compile_time:.1f} s)", flush=True)
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(compiled(batch, numbers))
+    return out, compile_time, time.perf_counter() - t0
+
+
+#: Tolerances of the one-period map in ``--spectral-radius``: tight, so that the central
+#: differences (relative step ``FD_STEP``) see the map and not the step-size control.
+FD_SOLVER = dict(rtol=1e-11, atol=1e-13, max_steps=16384)
+FD_STEP = 1e-5
+
+
+def spectral_radii(name, cfg, deltas, gains, *, h_fast, slow_every):
+    """Spectral radius of the linearised one-slow-period map at the target, per member.
+
+    The map: ``(q, qd)`` (and the robust regulator's integrals ``xi_f``, ``xi_s``) at a
+    slow sample to the same at the next, torque held (integrals: last samples one
+    period before, at their fixed point for the member's model). Its Jacobian by
+    central differences (forward-mode AD does not pass diffrax's checkpointed adjoint;
+    reverse mode compiles for many minutes), all ``2 n`` perturbed runs as one vmapped
+    batch. Controllers without integral action have their equilibrium at the target only
+    with the exact model.
+    """
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import soro_spt
+    from soro_spt.control import RobustHeld
+    from soro_spt.partition import split
+    from soro_spt.terms import ModelTerms
+
+    if name != "robust" and any(v for _, d in deltas for v in d.values()):
+        raise cli.CliError(f"--spectral-radius for {name!r}: its equilibrium is at the target "
+                           f"only with the exact model (--members nominal)")
+    arm, partition, ref = paper.setup(cfg)
+    q_d = ref.q
+    h_s = h_fast * slow_every
+    zero = jnp.zeros_like(q_d)
+    n = q_d.size
+
+    def jacobian(delta):
+        model = model_arm(cfg["pieces"], delta)
+        ctrl = _controller(name, cfg, partition, gains, model)
+        terms = ModelTerms(model, q_d, zero)
+        held0 = ctrl.init(terms, 0.0, q_d, zero, ref(0.0))
+        integral = isinstance(held0, RobustHeld)
+        x0 = jnp.concatenate([q_d, zero])
+        if integral:  # the integrals' fixed point: the force holding the plant at q^d
+            xi = ctrl.feedforward(terms, ref(0.0)) + soro_spt.noncontrol_forces(arm, q_d, zero)
+            x0 = jnp.concatenate([x0, *split(partition, xi)])
+
+        def period(x):
+            q, qd = x[:n], x[n:2 * n]
+            h = held0
+            if integral:  # last samples one period ago: the first samples integrate one
+                xf, xs = x[2 * n:2 * n + partition.fast_dof], x[2 * n + partition.fast_dof:]
+                h = eqx.tree_at(lambda h: (h.xi_f, h.xi_s, h.t_f, h.t_s), held0,
+                                (xf, xs, jnp.asarray(-h_fast), jnp.asarray(-h_s)))
+            sol = soro_spt.simulate(arm, ctrl, ref, t1=h_s, h_fast=h_fast,
+                                    slow_every=slow_every, hold="torque", model=model,
+                                    q0=q, qd0=qd, held0=h, throw=False, **FD_SOLVER)
+            out = [sol.q[-1], sol.qd[-1]]
+            if integral:
+                out += [sol.held.xi_f, sol.held.xi_s]
+            return jnp.concatenate(out)
+
+        step = FD_STEP * jnp.maximum(1.0, jnp.abs(x0))
+        eye = jnp.eye(x0.size) * step
+        plus, minus = (jax.vmap(period)(x0 + sign * eye) for sign in (1, -1))
+        J = ((plus - minus) / (2 * step[:, None])).T
+        return J, jnp.max(jnp.abs(period(x0) - x0))
+
+    fn = eqx.filter_jit(jacobian)
+    out = []
+    for _, delta in deltas:
+        J, residual = fn({k: jnp.asarray(v) for k, v in delta.items()})
+        out.append(dict(spectral_radius=float(np.abs(np.linalg.eigvals(np.asarray(J))).max()),
+                        fixed_point_residual=float(residual)))
+    return out
+
+
+COLUMNS = [("member", "model error"), ("outcome", "status"), ("final_error", "final error"),
+           ("settling_time", "settling (s)"), ("peak_error", "peak error"),
+           ("peak_torque", "peak |u|"), ("steps", "steps")]
+
+
+def main(argv=None):
+    return cli.main(_main, argv)
+
+
+def _main(argv):
+    a = _arguments().parse_args(argv)
+    cfg = dict(EXPERIMENTS[a.experiment])
+    groups = a.members
+    box = members(groups)
+    if a.quick:
+        cfg, box = dict(paper.EXPERIMENT_1), [m for m in members() if m[0] in
+                                              ("exact", "density +10%", "density -10%")]
+    h_fast = a.h_fast or cfg["h_fast"]
+    slow_every = a.slow_every or cfg["slow_every"]
+    gains = _gains(a.gain)
+    cli.check_writable(json_path=a.json)
+    cli.start_jax(a)
+    import numpy as np
+
+    label = (f"{a.controller}, experiment {a.experiment if not a.quick else 1} "
+             f"({cfg['pieces']} pieces, {cfg['fast']} fast), hold={a.hold}, h_f = {h_fast:g} s, "
+             f"h_s = {h_fast * slow_every:g} s" + (f", gains {gains}" if gains else ""))
+    print(label, flush=True)
+    config = dict(controller=a.controller, experiment=a.experiment, pieces=cfg["pieces"],
+                  fast=cfg["fast"], strain=list(cfg["strain"]), hold=a.hold, t1=a.t1,
+                  h_fast=h_fast, h_slow=h_fast * slow_every, gains=gains, deltas=DELTAS,
+                  solver=SOLVER, band=records.SETTLING_BAND,
+                  min_dwell=records.SETTLING_MIN_DWELL)
+    command = records.command_line(f"experiments.{NAME}", argv)
+    if a.spectral_radius:
+        radii = spectral_radii(a.controller, cfg, box, gains, h_fast=h_fast,
+                               slow_every=slow_every)
+        rows = [dict(member=n, **{k: v for k, v in d.items()}, **r)
+                for (n, d), r in zip(box, radii)]
+        print(cli.table(rows, [("member", "model error"), ("spectral_radius", "rho"),
+                               ("fixed_point_residual", "fixed-point residual")]))
+        records.write_json(a.json, experiment=NAME, command=command, config=config, rows=rows)
+        return rows
+    out, compile_time, run_time = run_box(a.controller, cfg, [d for _, d in box], gains,
+                                          hold=a.hold, t1=a.t1, h_fast=h_fast,
+                                          slow_every=slow_every)
+    out = {k: np.asarray(v) for k, v in out.items()}
+    rows = []
+    for i, (n, d) in enumerate(box):
+        row = dict(member=n, **d)
+        row.update({k: (float(v[i]) if np.isfinite(v[i]) else None) for k, v in out.items()
+                    if k not in ("status", "steps")})
+        row.update(status=int(out["status"][i]), steps=int(out["steps"][i]))
+        row["outcome"] = (f"failed at {cli.fmt(row['failure_time'])} s" if row["status"] else
+                          ("ok" if row["settling_time"] is not None else "ok, not settled"))
+        rows.append(row)
+    print(cli.table(rows, COLUMNS))
+    settled = [r for r in rows if r["status"] == 0 and r["settling_time"] is not None]
+    finals = [r["final_error"] for r in rows if r["final_error"] is not None]
+    summary = dict(members=len(rows), settled=len(settled),
+                   slowest_settling=max((r["settling_time"] for r in settled), default=None),
+                   worst_final_error=max(finals) if len(finals) == len(rows) else None,
+                   compile_time=compile_time, run_time=run_time)
+    print(f"settled {summary['settled']} / {summary['members']}; slowest settling "
+          f"{cli.fmt(summary['slowest_settling'])} s; worst final error "
+          f"{cli.fmt(summary['worst_final_error'])}; compile {compile_time:.1f} s, run "
+          f"{run_time:.1f} s")
+    records.write_json(a.json, experiment=NAME, command=command, config=config, rows=rows,
+                       summary=summary)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
