@@ -39,6 +39,7 @@ from .simulate import simulate as simulate
 from .simulate import simulate_pd as simulate_pd
 from .simulate import simulate_spt as simulate_spt
 from .simulate import stiff_solver as stiff_solver
+from .simulate import ViscoelasticSplit as ViscoelasticSplit
 from .measures import cost as cost
 from .measures import final_error as final_error
 from .measures import settling_time as settling_time

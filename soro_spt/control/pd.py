@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 
 from ..arm import Arm, as_float_array, rest_strain
 from ..terms import ModelTerms
@@ -70,6 +71,10 @@ class PDController(Controller):
 
     def torque(self, terms, q, qd, held):
         return self.law(terms, q, qd, held)
+
+    def feedback_gains(self, terms):
+        eye = jnp.eye(terms.arm.dof, dtype=terms.q.dtype)
+        return apply_gain(self.kp, eye), apply_gain(self.kd, eye)
 
     def diagnostics(self, terms, q, qd, ref, held) -> dict:
         return dict(Sigma=self.lyapunov(terms.arm, terms.mass_matrix(), q, qd, ref))

@@ -69,6 +69,14 @@ class Controller(eqx.Module):
         """Scalars recorded at every sample (e.g. Lyapunov functions)."""
         return {}
 
+    def feedback_gains(self, terms):
+        """``(Kq, Kqd)`` (6N, 6N) or ``None``: the linear state feedback inside
+        :meth:`torque`, ``u = -Kq q - Kqd qd + (the rest)``, at the state of ``terms``.
+        Only a hint for the stiff solver (:class:`soro_spt.ViscoelasticSplit` treats
+        ``-M^{-1} (Kq q + Kqd qd)`` implicitly with the arm's own ``K``, ``Y``); ``None``
+        (default): no stiff feedback."""
+        return None
+
     def coupling(self, held):
         """``(qdd_s, qdd_f)``: held accelerations each subsystem assumes for the other."""
         raise NotImplementedError(f"{type(self).__name__} has no fast/slow coupling")

@@ -243,6 +243,14 @@ class RobustStrainRegulator(Controller):
                else held.u_s)
         return merge(self.partition, u_f, u_s)
 
+    def feedback_gains(self, terms):
+        """``Kp`` and ``Kd + kd_mass M_m(q)`` (the layered blocks when not ``coupled``)."""
+        eye = jnp.eye(terms.arm.dof, dtype=terms.q.dtype)
+        M = terms.mass_matrix()
+        kp = jax.vmap(self.stiffness_times, 1, 1)(eye)
+        kd = jax.vmap(lambda x: self._layered(lambda v: apply_gain(self.kd, v) + self.kd_mass * (M @ v), x), 1, 1)(eye)
+        return kp, kd
+
     def diagnostics(self, terms, q, qd, ref, held) -> dict:
         V_f, V_s, Sigma = self.lyapunov(terms, q, qd, ref)
         return dict(V_f=V_f, V_s=V_s, Sigma=Sigma)

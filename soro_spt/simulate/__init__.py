@@ -48,6 +48,7 @@ from ..control.references import check_reference
 from ..partition import Partition
 from ..precision import warn_if_float32
 from ._closed_loop import run
+from ._stiff import ViscoelasticSplit
 from ._settings import Noise, check_model, check_u_max, initial_state, settings
 from ._solution import (
     MAX_STEPS,
@@ -60,16 +61,18 @@ from ._solution import (
     raise_if_failed,
 )
 
-__all__ = ["simulate", "simulate_spt", "simulate_pd", "stiff_solver", "Noise", "Solution",
+__all__ = ["simulate", "simulate_spt", "simulate_pd", "stiff_solver", "ViscoelasticSplit", "Noise", "Solution",
            "SimulationError", "raise_if_failed", "SUCCESS", "MAX_STEPS", "NONFINITE",
            "SOLVER_FAILED", "STATUS_MESSAGES"]
 
 
-def stiff_solver() -> diffrax.AbstractSolver:
+def stiff_solver() -> ViscoelasticSplit:
     """The recommended solver for stiff closed loops (viscoelastic plant kept in the
-    loop: PD, the open-loop arm, torque hold): an L-stable ESDIRK method with the
-    Jacobian from JAX (docs/performance.md, "Stiff solver")."""
-    return diffrax.Kvaerno5()
+    loop: PD, the robust regulator, the open-loop arm, torque hold): the plant's
+    Kelvin-Voigt forces implicit through the period's first mass matrix, the rest
+    explicit, by diffrax's IMEX ``KenCarp4`` (:class:`ViscoelasticSplit`; full plant
+    only). Measurements and the alternatives: docs/performance.md, "Stiff solver"."""
+    return ViscoelasticSplit()
 
 
 def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: float = 0.01,

@@ -24,8 +24,9 @@ def advance(field, y, t0, h, args, dt0, frozen, cfg: Settings):
     Returns ``(y1, steps, accepted, code)``; on failure ``y1`` is the input ``y``.
     """
     t1 = t0 + jnp.where(frozen, 0.0, h)
+    terms, args = cfg.solver.terms(field, y, args)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(field), cfg.solver, t0, t1, dt0, y, args,
+        terms, cfg.solver.solver, t0, t1, dt0, y, args,
         stepsize_controller=diffrax.PIDController(rtol=cfg.rtol, atol=cfg.atol),
         max_steps=cfg.max_steps, throw=False, saveat=diffrax.SaveAt(t1=True))
     y1 = jax.tree_util.tree_map(lambda x: x[-1], sol.ys)

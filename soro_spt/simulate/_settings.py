@@ -5,13 +5,14 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import diffrax
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ..arm import Arm, as_float_array, concrete, rest_strain
+from ._stiff import Unsplit, ViscoelasticSplit, as_integrator
 
 __all__ = ["Settings", "Noise", "settings", "initial_state", "check_model", "check_u_max",
            "PLANTS", "HOLDS"]
@@ -33,7 +34,7 @@ class Settings:
     h: float
     plant: str
     hold: str
-    solver: diffrax.AbstractSolver
+    solver: Unsplit | ViscoelasticSplit
     rtol: float
     atol: float
     max_steps: int
@@ -126,10 +127,7 @@ def settings(*, t1, h_fast, slow_every, h_slow, plant, hold, solver, rtol, atol,
         raise ValueError(f"plant must be 'full' or 'decomposed', got {plant!r}")
     if hold not in HOLDS:
         raise ValueError(f"hold must be 'acceleration' or 'torque', got {hold!r}")
-    solver = diffrax.Dopri5() if solver is None else solver
-    if not isinstance(solver, diffrax.AbstractSolver):
-        raise TypeError(f"solver must be a diffrax solver instance (e.g. diffrax.Dopri5() or "
-                        f"soro_spt.stiff_solver()), got {solver!r}")
+    solver = as_integrator(solver, plant)
     rtol, atol = _positive_float("rtol", rtol), _positive_float("atol", atol)
     max_steps = _positive_int("max_steps", max_steps)
     try:
