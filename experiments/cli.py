@@ -259,13 +259,14 @@ def compiled_run(fn, *args, repeat: int = 1, key=None, what: str | None = None):
         leaves, treedef = jax.tree_util.tree_flatten(eqx.filter(args, eqx.is_array))
         key = (key, treedef, tuple((x.shape, x.dtype) for x in leaves))
         compiled = _COMPILED.get(key)
-    t0 = time.perf_counter()
+    compile_time = 0.0
     if compiled is None:
+        t0 = time.perf_counter()
         with compiling(what) if what else contextlib.nullcontext():
             compiled = eqx.filter_jit(fn).lower(*args).compile()
         if key is not None:
             _COMPILED[key] = compiled
-    compile_time = time.perf_counter() - t0
+        compile_time = time.perf_counter() - t0
     times = []
     for _ in range(max(1, int(repeat))):
         t1 = time.perf_counter()

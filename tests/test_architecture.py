@@ -100,9 +100,8 @@ def test_no_module_imports_upward_and_no_private_names_cross_modules():
     assert not private, "private names imported across modules:\n" + "\n".join(private)
 
 
-#: Known to be over the limit, to be split: sweep.py holds both the chunk store (files,
-#: fingerprints, resume) and the execution (layouts, sharding).
-OVER_LIMIT = {"soro_spt/sweep.py"}
+#: Known to be over the limit (none today; name a module here only with the reason).
+OVER_LIMIT: set[str] = set()
 
 
 def test_library_modules_stay_small():

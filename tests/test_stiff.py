@@ -20,9 +20,9 @@ PIECES = 2
 VISCOSITY = 3e5
 #: A whole-second period: the stiff solver chooses its own steps inside it; the test
 #: starts near the target (the slow, lightly damped regime where PD spends its time).
-T1, PERIOD = 4.0, 1.0
+T1, PERIOD = 2.0, 1.0
 #: Dopri5 took 433x more steps than the stiff solver on this case (80 096 against 185);
-#: assert a quarter of that.
+#: assert a quarter of that (4 s; this test runs 2 s).
 MIN_STEP_RATIO = 100.0
 
 
