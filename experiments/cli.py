@@ -1,7 +1,7 @@
 """The one command line of every experiment and benchmark.
 
 - :func:`parser`: ``--quick``, ``--json``, ``--out``, ``--no-figures``, ``--no-cache``,
-  ``--no-fast-loops``; ``--help`` imports no JAX; a bad value is one line
+  ``--fast-loops``; ``--help`` imports no JAX; a bad value is one line
   ``error: ...`` and exit status 2.
 - :func:`main`: runs an entry point; a ``ValueError``/``TypeError`` raised by the
   library on user input, or a failed output check, becomes one line ``error: ...``
@@ -54,8 +54,9 @@ def parser(prog: str, doc: str, *, quick: str = "small configuration") -> argpar
     ap.add_argument("--no-cache", action="store_true",
                     help="do not use the persistent compilation cache "
                          "(default: $XDG_CACHE_HOME/soro_spt/jax, else ~/.cache/soro_spt/jax)")
-    ap.add_argument("--no-fast-loops", action="store_true",
-                    help="do not ask XLA:CPU to compile small loops into one kernel "
+    ap.add_argument("--fast-loops", action="store_true",
+                    help="ask XLA:CPU to compile loops without custom calls into one kernel: "
+                         "PD and open-loop runs about 3x faster, compilation up to 3x longer "
                          "(docs/performance.md, 'Loops as one kernel')")
     return ap
 
@@ -173,13 +174,30 @@ def cache_dir() -> str:
     return os.path.join(base, "soro_spt", "jax")
 
 
+#: The jaxlib versions on which the small-loop option was measured to help
+#: (benchmarks/bench_dynamics.py; docs/performance.md, "Loops as one kernel").
+FAST_LOOPS_MIN_JAXLIB = (0, 10)
+
+
+def _fast_loops_supported() -> bool:
+    from importlib import metadata
+
+    try:
+        version = tuple(int(p) for p in metadata.version("jaxlib").split(".")[:2])
+    except (metadata.PackageNotFoundError, ValueError):
+        return False
+    return version >= FAST_LOOPS_MIN_JAXLIB
+
+
 def start_jax(args=None, *, host_devices: int | None = None, fast_loops: bool = False):
     """Configure and import JAX (call before anything imports it); returns ``jax``.
 
     float64 on; the persistent compilation cache unless ``args.no_cache`` (a folder
     that cannot be written gives a warning and no cache); ``host_devices`` CPU devices
-    (e.g. ``os.cpu_count()`` for sweeps); the XLA:CPU small-loop flag when
-    ``fast_loops`` and not ``args.no_fast_loops``.
+    (e.g. ``os.cpu_count()`` for sweeps); the XLA:CPU small-loop flag (a loop without
+    custom calls compiled into one kernel; docs/performance.md) when ``fast_loops`` or
+    ``args.fast_loops``, on a jaxlib where it was measured (otherwise a warning says it
+    was not set).
 
     With the cache on, ``EQX_ON_ERROR`` defaults to ``nan``: equinox's run-time checks
     (``error_if``, used by diffrax for its argument checks) then return NaN instead of
@@ -195,8 +213,12 @@ def start_jax(args=None, *, host_devices: int | None = None, fast_loops: bool = 
     flags = os.environ.get("XLA_FLAGS", "")
     if host_devices and host_devices > 1 and "device_count" not in flags:
         flags += f" --xla_force_host_platform_device_count={int(host_devices)}"
-    if fast_loops and not getattr(args, "no_fast_loops", False) and "small_while_loop" not in flags:
-        flags += " " + _FAST_LOOPS
+    if (fast_loops or getattr(args, "fast_loops", False)) and "small_while_loop" not in flags:
+        if _fast_loops_supported():
+            flags += " " + _FAST_LOOPS
+        else:
+            print(f"warning: XLA's small-loop option not set: it was measured on jaxlib >= "
+                  f"{'.'.join(map(str, FAST_LOOPS_MIN_JAXLIB))} only", file=sys.stderr)
     if flags.strip():
         os.environ["XLA_FLAGS"] = flags.strip()
     if not getattr(args, "no_cache", False) and "equinox" not in sys.modules:

@@ -151,7 +151,7 @@ print("jax imported" if "jax" in sys.modules else "no jax")
     p = _run(code)
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip().splitlines()[-1] == "no jax"
-    for flag in ("--quick", "--json", "--out", "--no-figures", "--no-cache", "--no-fast-loops"):
+    for flag in ("--quick", "--json", "--out", "--no-figures", "--no-cache", "--fast-loops"):
         assert flag in p.stdout
 
 
