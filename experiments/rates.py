@@ -353,6 +353,8 @@ def figure(rows, path):
     """One panel per controller and hold: the spectral radius over ``h_f`` x ``m`` on a
     log colour scale (blue stable, red unstable, white at 1), each cell labelled, the
     radius-1 contour in black."""
+    from soro_spt import plotting
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -408,10 +410,7 @@ def figure(rows, path):
     fig.suptitle("Closed loop linearised at the target: experiment 1 (6 pieces, 4 fast / 2 slow, "
                  "Kp = 5, Kd = 0.5)\nblack contour: radius = 1 (stable to its left / below); "
                  "cells near 1 show 1 - x (stable) or 1 + x (unstable)", fontsize=10)
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return plotting.save_figure(fig, path)
 
 
 if __name__ == "__main__":

@@ -334,6 +334,8 @@ def figures(rows, out, settings):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import matplotlib.transforms as mtransforms
+
+    from soro_spt import plotting
     import numpy as np
     from matplotlib.lines import Line2D
 
@@ -406,7 +408,7 @@ def figures(rows, out, settings):
         fig.legend(handles=keys, loc="outside lower center", ncol=min(len(keys), 3), fontsize=8,
                    frameon=False)
         fig.suptitle(title, fontsize=9.5)
-        paths.append(_save(fig, os.path.join(out, "robustness.png")))
+        paths.append(plotting.save_figure(fig, os.path.join(out, "robustness.png")))
 
     corner_rows = [r for r in rows if r["parameter"] == "corner"]
     if corner_rows:
@@ -434,7 +436,7 @@ def figures(rows, out, settings):
         fig.legend(handles=keys, loc="outside lower center", ncol=min(len(keys), 3), fontsize=8,
                    frameon=False)
         fig.suptitle("Corners of the model-error box\n" + title, fontsize=9.5)
-        paths.append(_save(fig, os.path.join(out, "corners.png")))
+        paths.append(plotting.save_figure(fig, os.path.join(out, "corners.png")))
     return paths
 
 
@@ -459,15 +461,6 @@ def _log_limits(axes, values, lanes):
         ax.yaxis.set_minor_locator(mticker.NullLocator())
         ax.add_patch(mpatches.Rectangle((0.0, free + 0.02), 1.0, 1.0, transform=ax.transAxes,
                                         color="0.94", zorder=0, in_layout=False))
-
-
-def _save(fig, path):
-    import matplotlib.pyplot as plt
-
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
 
 
 if __name__ == "__main__":

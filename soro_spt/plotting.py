@@ -32,7 +32,8 @@ def _figure(*args, **kw):
     return _plt().subplots(*args, layout="constrained", **kw)
 
 
-def _save(fig, path):
+def save_figure(fig, path):
+    """Write ``fig`` to ``path`` (its folder created) at 110 dpi, close it, return ``path``."""
     d = os.path.dirname(path)
     if d:
         os.makedirs(d, exist_ok=True)
@@ -97,7 +98,7 @@ def strain_histories(sol, reference, path, *, partition=None, title=""):
     fig.legend(handles=handles, loc="outside lower center", ncol=7, fontsize=8)
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _floor_span(axes, fraction=0.05, absolute=1e-3):
@@ -151,7 +152,7 @@ def backbone_snapshots(arm, sol, path, *, times=(0.0, 0.5, 1.0, 2.0, 5.0), refer
     axes[0].legend(fontsize=8)
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _positive(v):
@@ -194,7 +195,7 @@ def lyapunov_histories(sol, path, *, title="", lam=None, label=None, ylabel=None
     ax.grid(alpha=0.3, which="both")
     if title:
         ax.set_title(title, fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def error_histories(curves, path, *, band=None, title="", failures=None, settling=None,
@@ -232,7 +233,7 @@ def error_histories(curves, path, *, band=None, title="", failures=None, settlin
     ax.grid(alpha=0.3, which="both")
     if title:
         ax.set_title(title, fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def wall_time_bars(rows, path, *, title="time to steady state"):
@@ -273,7 +274,7 @@ def wall_time_bars(rows, path, *, title="time to steady state"):
     ax.legend(handles=handles, fontsize=8)
     ax.set_title(title)
     ax.grid(alpha=0.3, axis="y", which="both")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def gain_heatmaps(results, kp, kd, path, *, panels=(("settling_time", "settling time (s)"),
@@ -335,4 +336,4 @@ def gain_heatmaps(results, kp, kd, path, *, panels=(("settling_time", "settling 
                          fontsize=10)
     if caption:
         fig.suptitle("\n".join(textwrap.wrap(caption, int(13 * width))), fontsize=9)
-    return _save(fig, path)
+    return save_figure(fig, path)
