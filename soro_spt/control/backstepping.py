@@ -18,9 +18,12 @@ import equinox as eqx
 import jax
 
 from ..arm import as_float_array
+from ..partition import split
 from .gains import apply_gain, check_gain, quadratic, solve_gain
+from .references import tracking_errors
 
 __all__ = ["backstepping_acceleration", "backstepping_lyapunov", "backstepping_dissipation",
+           "layered_lyapunov",
            "FastBackstepping", "SlowBackstepping"]
 
 
@@ -86,3 +89,13 @@ class SlowBackstepping(eqx.Module):
     def lyapunov(self, e, e_dot):
         """``V_3``."""
         return backstepping_lyapunov(e, e_dot, self.kp, self.kr, self.tau)
+
+
+def layered_lyapunov(partition, fast, slow, lam, q, qd, ref, tau):
+    """``(V_2, V_3, Sigma)``: the fast template's function at time scale ``tau`` on the
+    fast pieces' errors, the slow law's on the slow pieces', and
+    ``Sigma = (1 - lam) V_2 + lam V_3`` (SPT and single-rate computed torque)."""
+    (e_f, e_s), (ed_f, ed_s) = (split(partition, x) for x in tracking_errors(q, qd, ref)[:2])
+    V2 = fast.lyapunov(e_f, ed_f, tau)
+    V3 = slow.lyapunov(e_s, ed_s)
+    return V2, V3, (1 - lam) * V2 + lam * V3

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 
 from ..arm import as_float_array, concrete
 from ..partition import Partition, merge, perturbation_ratio, split
-from .backstepping import FastBackstepping, SlowBackstepping
+from .backstepping import FastBackstepping, SlowBackstepping, layered_lyapunov
 from .gains import check_gain_dim
 from .protocol import Controller
 from .references import tracking_errors
@@ -107,11 +107,8 @@ class ComputedTorqueController(Controller):
     def lyapunov(self, M, q, qd, ref):
         """``(V_2, V_3, Sigma)``: the fast template's function at its time scale, the slow
         law's, and their weighted sum."""
-        e, e_dot, _ = tracking_errors(q, qd, ref)
-        (e_f, e_s), (ed_f, ed_s) = split(self.partition, e), split(self.partition, e_dot)
-        V2 = self.fast.lyapunov(e_f, ed_f, self.time_scale(M))
-        V3 = self.slow.lyapunov(e_s, ed_s)
-        return V2, V3, (1 - self.lam) * V2 + self.lam * V3
+        return layered_lyapunov(self.partition, self.fast, self.slow, self.lam, q, qd, ref,
+                                self.time_scale(M))
 
     # -- the sampled-controller protocol (soro_spt.control.protocol)
     def check(self, arm) -> None:

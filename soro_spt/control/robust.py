@@ -165,12 +165,15 @@ class RobustStrainRegulator(Controller):
         """``Kp e`` (block-diagonal ``Kp`` when not ``coupled``)."""
         return self._layered(lambda x: apply_gain(self.kp, x), e)
 
+    def damping_times(self, M, x):
+        """``(Kd + kd_mass M) x`` (block-diagonal when not ``coupled``), ``M`` the model's
+        mass matrix at the state."""
+        return self._layered(lambda v: apply_gain(self.kd, v) + self.kd_mass * (M @ v), x)
+
     def feedback(self, terms, q, qd, ref):
         r"""``-Kp e - (Kd + kd_mass M_m(q)) e_dot`` ``(6N,)``, ``M_m`` at the state of ``terms``."""
         e, e_dot, _ = tracking_errors(q, qd, ref)
-        M = terms.mass_matrix()
-        damping = lambda x: apply_gain(self.kd, x) + self.kd_mass * (M @ x)  # noqa: E731
-        return -self.stiffness_times(e) - self._layered(damping, e_dot)
+        return -self.stiffness_times(e) - self.damping_times(terms.mass_matrix(), e_dot)
 
     def integrand(self, terms, q, ref):
         r"""``(K_m + Kp) e`` ``(6N,)``: the integral's rate before the layer's ``ki``."""
@@ -247,9 +250,8 @@ class RobustStrainRegulator(Controller):
         """``Kp`` and ``Kd + kd_mass M_m(q)`` (the layered blocks when not ``coupled``)."""
         eye = jnp.eye(terms.arm.dof, dtype=terms.q.dtype)
         M = terms.mass_matrix()
-        kp = jax.vmap(self.stiffness_times, 1, 1)(eye)
-        kd = jax.vmap(lambda x: self._layered(lambda v: apply_gain(self.kd, v) + self.kd_mass * (M @ v), x), 1, 1)(eye)
-        return kp, kd
+        return (jax.vmap(self.stiffness_times, 1, 1)(eye),
+                jax.vmap(lambda x: self.damping_times(M, x), 1, 1)(eye))
 
     def diagnostics(self, terms, q, qd, ref, held) -> dict:
         V_f, V_s, Sigma = self.lyapunov(terms, q, qd, ref)

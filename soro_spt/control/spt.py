@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from ..arm import as_float_array, concrete
 from ..partition import Partition, blocks, merge, perturbation_ratio, split
-from .backstepping import FastBackstepping, SlowBackstepping
+from .backstepping import FastBackstepping, SlowBackstepping, layered_lyapunov
 from .gains import check_gain_dim
 from .protocol import Controller
 from .references import tracking_errors
@@ -115,10 +115,8 @@ class SPTController(Controller):
 
     def lyapunov(self, M, q, qd, ref):
         """``(V_2, V_3, Sigma)`` at the state, ``eps`` from ``M``."""
-        (e_f, e_s), (ed_f, ed_s) = (split(self.partition, x) for x in tracking_errors(q, qd, ref)[:2])
-        V2 = self.fast.lyapunov(e_f, ed_f, self.eps(M))
-        V3 = self.slow.lyapunov(e_s, ed_s)
-        return V2, V3, (1 - self.lam) * V2 + self.lam * V3
+        return layered_lyapunov(self.partition, self.fast, self.slow, self.lam, q, qd, ref,
+                                self.eps(M))
 
     # -- the sampled-controller protocol (soro_spt.control.protocol)
     def check(self, arm) -> None:

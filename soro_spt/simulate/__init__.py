@@ -61,7 +61,8 @@ from ._solution import (
     raise_if_failed,
 )
 
-__all__ = ["simulate", "simulate_spt", "simulate_pd", "stiff_solver", "ViscoelasticSplit", "Noise", "Solution",
+__all__ = ["simulate", "simulate_spt", "simulate_pd", "stiff_solver", "ViscoelasticSplit",
+           "Noise", "Solution",
            "SimulationError", "raise_if_failed", "SUCCESS", "MAX_STEPS", "NONFINITE",
            "SOLVER_FAILED", "STATUS_MESSAGES"]
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp

@@ -16,8 +16,8 @@ so :class:`ViscoelasticSplit` integrates each period as an IMEX problem
 factorisation per period) and ``Kq``, ``Kqd`` the controller's own linear feedback
 when its law acts between samples (:meth:`Controller.feedback_gains`: PD's ``Kp``,
 ``Kd``; zero for a torque held over the period). Constant terms do not matter: the
-split only moves the stiff linear part from the explicit to the implicit side. ``f_I`` is linear with a constant Jacobian, so the Newton
-iterations of the implicit stages are cheap (no Jacobian of the arm's dynamics by
+split only moves the stiff linear part from the explicit to the implicit side.
+``f_I`` is linear with a constant Jacobian, so the Newton iterations of the implicit stages are cheap (no Jacobian of the arm's dynamics by
 automatic differentiation, which is what makes a fully implicit solver such as
 ``diffrax.Kvaerno5`` slow here: ~20 ms per step at 6 pieces), and ``f_E`` keeps only a
 residual stiffness ``(M(q)^{-1} - M_k^{-1})(K, Y)``, small while ``q`` stays near
@@ -34,10 +34,13 @@ import equinox as eqx
 import jax.numpy as jnp
 import optimistix as optx
 
-from ..dynamics import mass_matrix, solve_mass
+from ..dynamics import solve_mass
 from ..terms import ModelTerms
 
-__all__ = ["ViscoelasticSplit", "Unsplit", "as_integrator", "imex_solver"]
+__all__ = ["ViscoelasticSplit", "Unsplit", "as_integrator", "imex_solver", "IMEX_SOLVERS"]
+
+#: diffrax's additive Runge--Kutta (IMEX) solvers, by order.
+IMEX_SOLVERS = {3: diffrax.KenCarp3, 4: diffrax.KenCarp4, 5: diffrax.KenCarp5}
 
 
 class Unsplit(eqx.Module):
@@ -61,7 +64,7 @@ class ViscoelasticSplit(eqx.Module):
     solver: diffrax.AbstractSolver = eqx.field(default_factory=lambda: imex_solver())
 
     def __check_init__(self):
-        if not isinstance(self.solver, (diffrax.KenCarp3, diffrax.KenCarp4, diffrax.KenCarp5)):
+        if not isinstance(self.solver, tuple(IMEX_SOLVERS.values())):
             raise TypeError(f"ViscoelasticSplit.solver must be a diffrax IMEX solver "
                             f"(KenCarp3, KenCarp4 or KenCarp5), got {self.solver!r}")
 
@@ -69,15 +72,16 @@ class ViscoelasticSplit(eqx.Module):
         """``(MultiTerm(f_E, f_I), args with the frozen linear part)`` for one period of
         the full plant from ``y = (q, qd)``; ``args["arm"]`` is the plant."""
         arm = args["arm"]
-        q, qd = y
-        M = mass_matrix(arm, q)
+        plant = ModelTerms(arm, *y)
         Kq, Kqd = jnp.diag(arm.stiffness), jnp.diag(arm.damping)
         gains = None
         if "controller" in args:  # the law is re-formed at the state: its feedback acts
-            model = arm if args["model"] is None else args["model"]
-            gains = args["controller"].feedback_gains(ModelTerms(model, q, qd))
+            model = args["model"]
+            terms = plant if model is None else ModelTerms(model, *y)
+            gains = args["controller"].feedback_gains(terms)
         if gains is not None:
             Kq, Kqd = Kq + gains[0], Kqd + gains[1]
+        M = plant.mass_matrix()
         stiff = (solve_mass(M, Kq), solve_mass(M, Kqd))
         return (diffrax.MultiTerm(diffrax.ODETerm(_explicit(field)), diffrax.ODETerm(_implicit)),
                 dict(args, viscoelastic=stiff))
@@ -87,10 +91,8 @@ def imex_solver(order: int = 4) -> diffrax.AbstractSolver:
     """diffrax's ``KenCarp{order}`` with Newton's method on the implicit stages (tolerances
     from the step-size controller). Newton, not diffrax's default ``VeryChord``: with
     ``VeryChord`` the KenCarp stages of this split were rejected until the step hit
-    ~1e-6 s (diffrax 0.7.2; ``python /tmp``-free check in tests/test_stiff.py); ``f_I`` is
-    linear, so Newton converges in one iteration and its Jacobian is a constant matrix."""
-    cls = {3: diffrax.KenCarp3, 4: diffrax.KenCarp4, 5: diffrax.KenCarp5}[order]
-    return cls(root_finder=diffrax.with_stepsize_controller_tols(optx.Newton)())
+    ~1e-6 s (diffrax 0.7.2; docs/performance.md); ``f_I`` is linear, so Newton converges in one iteration and its Jacobian is a constant matrix."""
+    return IMEX_SOLVERS[order](root_finder=diffrax.with_stepsize_controller_tols(optx.Newton)())
 
 
 def _implicit(t, y, args):
@@ -120,7 +122,7 @@ def as_integrator(solver, plant: str):
     if not isinstance(solver, diffrax.AbstractSolver):
         raise TypeError(f"solver must be a diffrax solver instance (e.g. diffrax.Dopri5()) or "
                         f"soro_spt.stiff_solver(), got {solver!r}")
-    if isinstance(solver, (diffrax.KenCarp3, diffrax.KenCarp4, diffrax.KenCarp5)):
+    if isinstance(solver, tuple(IMEX_SOLVERS.values())):
         raise TypeError(f"solver {type(solver).__name__} is an IMEX solver: it needs a split "
                         f"field; pass ViscoelasticSplit({type(solver).__name__}()) "
                         f"(soro_spt.stiff_solver())")
