@@ -2,13 +2,15 @@
 
     python -m benchmarks.bench_stiff                  # 6 pieces, 160 s (PD settles at 152 s)
     python -m benchmarks.bench_stiff --quick          # 2 pieces, 20 s
+    python -m benchmarks.bench_stiff --kp 50 --kd 50 --period 0.01 --t1 1   # high-gain PD
 
-The 6-piece PD row of Table 1 (experiment 1's arm and set point, Kp = 5, Kd = 0.5,
+The 6-piece PD row of Table 1 (experiment 1's arm and set point, Kp = 5, Kd = 0.5
+unless --kp, --kd say otherwise,
 the law re-formed at the state, output every --period s) from the straight rod, over
 --t1 s, with ``soro_spt.stiff_solver()`` and with ``diffrax.Dopri5()`` at rtol 1e-6 /
 atol 1e-8, and a reference run with Dopri5 at rtol 1e-10 / atol 1e-12. Reports per
 solver: compile time, run time (min of --repeat interleaved rounds; the reference
-runs once), integrator steps, and the largest
+runs once), integrator steps (in all, and the most in one period), and the largest
 difference of the final state (q, qd) from the reference run. A benchmark, not a test.
 """
 
@@ -27,6 +29,10 @@ def _parse(argv):
     ap.add_argument("--t1", type=cli.positive, default=None, help="horizon, s (default 160; --quick 20)")
     ap.add_argument("--period", type=cli.positive, default=0.25,
                     help="output period of the continuous law, s (default %(default)s)")
+    ap.add_argument("--kp", type=cli.positive, default=None,
+                    help="PD's Kp (default: experiment 1's, 5)")
+    ap.add_argument("--kd", type=cli.positive, default=None,
+                    help="PD's Kd (default: experiment 1's, 0.5)")
     ap.add_argument("--repeat", type=cli.positive_int, default=2, help="runs of each program")
     a = ap.parse_args(argv)
     a.pieces = a.pieces or (2 if a.quick else 6)
@@ -46,6 +52,7 @@ def _main(argv=None):
     from experiments import controllers, paper
 
     config = dict(paper.EXPERIMENT_1, pieces=a.pieces, fast=a.pieces - 1)
+    config.update({k: v for k, v in (("kp", a.kp), ("kd", a.kd)) if v is not None})
     arm, partition, ref = paper.setup(config)
     ctrl = controllers.make("pd", config, partition)
     runs = {"stiff": (soro_spt.stiff_solver(), LOOSE), "dopri5": (diffrax.Dopri5(), LOOSE),
@@ -75,15 +82,18 @@ def _main(argv=None):
         finals[name] = np.concatenate([np.asarray(sol.q[-1]), np.asarray(sol.qd[-1])])
         rows.append(dict(solver=name, status=int(sol.status), compile_time=compile_s[name],
                          wall_time=min(wall[name]), steps=int(np.asarray(sol.num_steps).sum()),
+                         max_steps_per_period=int(np.asarray(sol.num_steps).max()),
                          **tol))
     for r in rows:
         r["final_state_error"] = float(np.abs(finals[r["solver"]] - finals["dopri5 tight"]).max())
     base = next(r for r in rows if r["solver"] == "dopri5")["wall_time"]
-    print(f"\n{a.pieces} pieces, PD, {a.t1:g} s, output every {a.period:g} s")
-    print(f"{'solver':>13} {'run (s)':>8} {'steps':>8} {'compile (s)':>11} "
+    print(f"\n{a.pieces} pieces, PD (Kp = {config['kp']:g}, Kd = {config['kd']:g}), "
+          f"{a.t1:g} s, output every {a.period:g} s")
+    print(f"{'solver':>13} {'run (s)':>8} {'steps':>8} {'max/period':>10} {'compile (s)':>11} "
           f"{'|y - tight|':>11} {'dopri5 / this':>13}")
     for r in rows:
-        print(f"{r['solver']:>13} {r['wall_time']:8.3g} {r['steps']:8d} {r['compile_time']:11.3g} "
+        print(f"{r['solver']:>13} {r['wall_time']:8.3g} {r['steps']:8d} "
+              f"{r['max_steps_per_period']:10d} {r['compile_time']:11.3g} "
               f"{r['final_state_error']:11.2e} {base / r['wall_time']:13.3g}")
     if a.json:
         records.write_json(a.json, experiment="bench_stiff",

@@ -40,7 +40,7 @@ import os
 import sys
 import time
 
-from experiments import cli, paper, records
+from experiments import cli, controllers, paper, records
 
 CONFIGS = paper.TABLE_1
 #: The rows run by default (the whole table: --pieces 6 8 10).
@@ -64,13 +64,16 @@ FAIR = dict(t1=10.0, h_fast=0.01, slow_every=10)
 FAIR_STEPS = 4
 FAIR_LEARNING_RATE = 0.2
 #: Integrator steps per fast period in the fair table (also the size of the
-#: reverse-mode checkpointing): SPT/CT need one, the stiff solver a few, Dopri5 on a
-#: stiff loop hundreds.
-FAIR_MAX_STEPS = {"spt": 16, "stiff": 64, "dopri5": 4096}
+#: reverse-mode checkpointing): SPT/CT need one; the stiff solver 7-30 on PD's paper
+#: gains and up to 67 in the first 10 ms of high-gain PD (Kp = Kd = 50: the step
+#: transient), hence 256; Dopri5 on a stiff loop hundreds.
+FAIR_MAX_STEPS = {"spt": 16, "stiff": 256, "dopri5": 4096}
 #: --fair: initial gains and the gains tuned, per controller name (a controller of
 #: experiments.controllers that is not listed starts from the paper's kp, kd).
 INITIAL_GAINS = {"spt": {"kp": KP, "kd": KD, "tau": 1.0}, "pd": {"kp": 50.0, "kd": 50.0}}
 SOLVERS = ("dopri5", "stiff")
+#: The controllers of --fair (experiments.controllers' names).
+FAIR_CONTROLLERS = tuple(controllers.CONTROLLERS)
 
 
 # ---------------------------------------------------------------- compiled runs
@@ -333,7 +336,6 @@ def _confirm(period):
 
 def run_spt(pieces, fast, cfg=SPT, repeat=1):
     """The SPT row with the paper's gains: ``(record, Trajectory)``."""
-    from experiments import controllers
 
     config, arm, partition, ref = _setup(pieces, fast)
     ctrl = controllers.make("spt", config, partition)
@@ -355,7 +357,6 @@ def run_pd(pieces, cfg=PD, full=False, repeat=1, solver="dopri5", fast=None):
     ``cfg["t1"]`` s, extrapolated, or (``full``) continued until it settles."""
     import numpy as np
 
-    from experiments import controllers
 
     config, arm, partition, ref = _setup(pieces, fast or pieces - 1)
     ctrl = controllers.make("pd", config, partition)
@@ -423,7 +424,6 @@ KEEPS_PLANT = ("pd", "robust")
 def initial_gains(name):
     """Where tuning starts: INITIAL_GAINS here, else experiments.controllers'
     INITIAL_GAINS, else the paper's kp, kd."""
-    from experiments import controllers
 
     extra = getattr(controllers, "INITIAL_GAINS", {})
     return dict(INITIAL_GAINS.get(name) or extra.get(name) or {"kp": KP, "kd": KD})
@@ -435,11 +435,10 @@ def fair_table(rows_cfg, paper_rows, a):
     import jax.numpy as jnp
 
     import soro_spt
-    from experiments import controllers
     from soro_spt import measures
     from soro_spt.tune import DEFAULT_COST_WEIGHTS, tune
 
-    names = list(controllers.CONTROLLERS)
+    names = a.fair_controllers or list(FAIR_CONTROLLERS)
     rows, trajs = [], {}
     for pieces, fast, slow in rows_cfg:
         config, arm, partition, ref = _setup(pieces, fast)
@@ -659,6 +658,9 @@ def _parse(argv):
                     help="simulate PD until it settles (minutes of simulated time)")
     ap.add_argument("--fair", action="store_true",
                     help="also the fair table: every controller tuned (cost: see above)")
+    ap.add_argument("--fair-controllers", nargs="+", choices=FAIR_CONTROLLERS, default=None,
+                    metavar="NAME", help="the controllers of the fair table (default: all, "
+                                         f"{' '.join(FAIR_CONTROLLERS)})")
     ap.add_argument("--pieces", type=int, nargs="+", choices=[c[0] for c in CONFIGS],
                     default=None, help="the rows, by number of pieces (default: 6, the first "
                                        "row; 6 8 10 for the whole table)")
