@@ -26,6 +26,10 @@ __all__ = ["CONTROLLERS", "INITIAL_GAINS", "ROBUST_DEFAULTS", "make"]
 #: The robust regulator's default gains (docs/controllers.md, "A robust two-rate strain regulator").
 ROBUST_DEFAULTS = dict(omega=6.0, zeta=1.0, gravity_margin=0.5, ki=1.0)
 INITIAL_GAINS = {"robust": dict(ROBUST_DEFAULTS)}
+#: ``shape_from`` of the robust regulator: its inertia shaping at the set point
+#: ("target") or at the set point and the straight rod the experiments start from
+#: ("start": ``RobustStrainRegulator.shaped(..., q_from=rest strain)``).
+SHAPE_FROM = ("target", "start")
 
 
 def _spt(config, partition, **gains):
@@ -55,7 +59,7 @@ def _robust(config, partition, model=None, **gains):
     import soro_spt
 
     allowed = set(ROBUST_DEFAULTS) | {"ki_fast", "ki_slow", "feedforward_rate", "damping",
-                                      "coupled"}
+                                      "coupled", "shape_from"}
     unknown = sorted(set(gains) - allowed)
     if unknown:
         raise ValueError(f"the robust regulator's gains are {', '.join(sorted(allowed))}; "
@@ -71,7 +75,12 @@ def _robust(config, partition, model=None, **gains):
     g.setdefault("ki_slow", ki)
     model = soro_spt.paper_arm(config["pieces"]) if model is None else model
     q_d = soro_spt.SetPoint.uniform(config["pieces"], config["strain"]).q
-    return soro_spt.RobustStrainRegulator.shaped(partition, model, q_d, **g)
+    shape_from = g.pop("shape_from", "target")
+    if shape_from not in SHAPE_FROM:
+        raise ValueError(f"the robust regulator's shape_from must be one of {SHAPE_FROM}, "
+                         f"got {shape_from!r}")
+    q_from = soro_spt.rest_strain(model) if shape_from == "start" else None
+    return soro_spt.RobustStrainRegulator.shaped(partition, model, q_d, q_from=q_from, **g)
 
 
 CONTROLLERS = {"spt": _spt, "pd": _pd, "ct": _ct, "robust": _robust}

@@ -36,7 +36,7 @@ DELTAS = dict(young=0.2, viscosity=0.2, density=0.1, tip=0.1)
 GROUPS = ("nominal", "singles", "corners")
 SOLVER = dict(rtol=1e-6, atol=1e-8, max_steps=4096)
 #: Design choices among the gains (static: a new program for each value).
-STATIC_GAINS = ("feedforward_rate", "damping", "coupled")
+STATIC_GAINS = ("feedforward_rate", "damping", "coupled", "shape_from")
 QUICK_COST = ("experiment 1, the exact model and the two density errors only; about 3 min "
               "on a busy 2-core CPU, mostly compilation")
 

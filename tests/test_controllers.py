@@ -215,3 +215,29 @@ def test_bad_arguments():
         RobustStrainRegulator(PART, kp=jnp.ones(12))
     with pytest.raises(ValueError, match="partition"):
         RobustStrainRegulator((0, 1), kp=1.0)
+
+
+def test_path_shaping_bounds_the_bandwidth_at_both_ends():
+    """``q_from``: ``Kp``'s inertia term is twice the parallel sum of the inertias at the
+    start and the target, so ``omega^2 M_path <= 2 omega^2 M(q)`` at either end (the
+    feedback's bandwidth at most ``sqrt(2) omega``); shaping at the target alone exceeds
+    that bound at a start whose inertia is smaller in some direction."""
+    from soro_spt.control.robust import parallel_sum
+    from soro_spt.dynamics import mass_matrix
+
+    q0 = S.rest_strain(ARM)
+    target = REF.q.at[2::6].set(jnp.pi)  # strongly bent: the inertia differs from straight
+    omega = 6.0
+    bw = lambda ctrl, q: float(jnp.sqrt(jnp.max(jnp.linalg.eigvals(  # noqa: E731
+        jnp.linalg.solve(mass_matrix(ARM, q), ctrl.kp)).real)))
+    shape = dict(gravity_margin=0.0, ki_fast=0.0, ki_slow=0.0)
+    path = RobustStrainRegulator.shaped(PART, ARM, target, omega=omega, q_from=q0, **shape)
+    at_target = RobustStrainRegulator.shaped(PART, ARM, target, omega=omega, **shape)
+    for q in (q0, target):
+        assert bw(path, q) <= np.sqrt(2.0) * omega * (1 + 1e-9)
+    assert bw(at_target, target) == pytest.approx(omega, rel=1e-9)
+    assert bw(at_target, q0) > np.sqrt(2.0) * omega
+    A, B = mass_matrix(ARM, q0), mass_matrix(ARM, target)
+    P = parallel_sum(A, B)
+    np.testing.assert_allclose(np.linalg.inv(P), np.linalg.inv(A) + np.linalg.inv(B),
+                               rtol=1e-8, atol=1e-8 * float(np.abs(np.linalg.inv(P)).max()))

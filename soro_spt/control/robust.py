@@ -37,7 +37,7 @@ from .gains import apply_gain, check_gain, check_gain_dim
 from .protocol import Controller
 from .references import tracking_errors
 
-__all__ = ["RobustStrainRegulator", "RobustHeld", "FEEDFORWARD_RATES"]
+__all__ = ["RobustStrainRegulator", "RobustHeld", "FEEDFORWARD_RATES", "parallel_sum"]
 
 #: Where the slow layer's static feedforward ``K_m (q^d - q*) - G_m(q)`` is formed.
 FEEDFORWARD_RATES = ("fast", "slow")
@@ -66,6 +66,13 @@ class RobustHeld(eqx.Module):
         """The same memory for a run that restarts its clock at 0 after ``t1`` seconds
         (``simulate(..., held0=sol.held.restarted(t1))`` continues ``sol``)."""
         return eqx.tree_at(lambda h: (h.t_f, h.t_s), self, (self.t_f - t1, self.t_s - t1))
+
+
+def parallel_sum(A, B):
+    """``(A^{-1} + B^{-1})^{-1} = A (A + B)^{-1} B`` of SPD matrices (symmetrised): SPD and
+    below both ``A`` and ``B`` in the Loewner order."""
+    P = A @ jnp.linalg.solve(A + B, B)
+    return 0.5 * (P + P.T)
 
 
 def _abs_symmetric(A):
@@ -122,17 +129,27 @@ class RobustStrainRegulator(Controller):
     @classmethod
     def shaped(cls, partition: Partition, model: Arm, q_d, *, omega=6.0, zeta=1.0,
                gravity_margin=0.5, ki_fast=1.0, ki_slow=1.0, feedforward_rate="fast",
-               damping="sample", coupled=True):
+               damping="sample", coupled=True, q_from=None):
         r"""Inertia-shaped gains from the controller's model at the set point ``q_d``:
 
             Kp = omega^2 M_m(q^d) + c |dG_m/dq (q^d)|,   Kd = 2 zeta omega M_m(q^d)
 
         ``c = gravity_margin``: the closed loop's stiffness ``K + Kp - dG`` stays positive
         for relative gravity/buoyancy/tip-load model errors below ``c`` (docs).
+
+        ``q_from`` (e.g. the strains the arm starts from): shape with the inertia of both
+        ends, ``M_path = 2 (M_m(q_from)^{-1} + M_m(q^d)^{-1})^{-1}`` (twice the parallel
+        sum: below ``2 M`` at either end in the Loewner order) in place of ``M_m(q^d)``, so
+        that ``omega`` bounds the feedback's bandwidth ``sqrt(eig(M^{-1} omega^2 M_path))``
+        by ``sqrt(2) omega`` at both ends, not only at the target (docs/controllers.md,
+        "Experiment 2"). ``Kp`` stays a constant matrix.
+
         Traceable: under ``eqx.filter_vmap`` over models each member gets its own gains.
         """
         q_d = as_float_array(q_d)
         M = mass_matrix(model, q_d)
+        if q_from is not None:
+            M = 2.0 * parallel_sum(mass_matrix(model, as_float_array(q_from)), M)
         dG = jax.jacfwd(lambda q: ModelTerms(model, q, None).gravity_and_tip())(q_d)
         omega, zeta = as_float_array(omega), as_float_array(zeta)
         kp = omega**2 * M + gravity_margin * _abs_symmetric(dG)
