@@ -109,6 +109,7 @@ STRAIGHT = ss.rest_strain(DERIVATIVE_ARM)
 
 
 @pytest.mark.parametrize("state", ["bent", "straight at rest", "straight, stretching"])
+@pytest.mark.slow
 def test_jvp_and_vjp_equal_those_of_the_matrix_solve(state):
     """Derivatives of qdd through the recursion equal those through the Cholesky solve, for
     q, qd, u and every array parameter of the arm; all finite at the straight rod, where

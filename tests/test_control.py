@@ -104,6 +104,7 @@ def _check_along(ts, V, dissipation, tau, rtol):
     assert np.all(want < 0)
 
 
+@pytest.mark.slow
 def test_fast_law_lyapunov_along_fast_subsystem():
     """Fast subsystem (slow frozen, held slow acceleration), eps frozen at the sample:
     ``dV_2/dt = -(e^T Kp e + z^T Kd z) / eps`` along the closed loop."""

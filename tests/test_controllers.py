@@ -84,6 +84,7 @@ def _single_rate_design(sol, ctrl, h):
     return np.array(es) + q_d, np.array(vs)
 
 
+@pytest.mark.slow
 def test_computed_torque_targets_held_is_the_single_rate_design():
     """On the full plant with targets held, the loop is the single-rate discrete design
     (slow pieces re-sampled every fast period too): any error in the inversion or the
@@ -99,6 +100,7 @@ def test_computed_torque_targets_held_is_the_single_rate_design():
     assert float(jnp.max(jnp.abs(spt.q - sol.q))) > 1e-4
 
 
+@pytest.mark.slow
 def test_computed_torque_held_torque_approaches_the_design_as_h_shrinks():
     """Torque held: the plant drifts from the design by the stale model inside a period
     (the cancelled viscous and elastic forces go stale), an O(h) error: halving h halves
@@ -119,6 +121,7 @@ def _robust(ki=0.0, model=ARM, **kw):
     return RobustStrainRegulator.shaped(PART, model, REF.q, ki_fast=ki, ki_slow=ki, **kw)
 
 
+@pytest.mark.slow
 def test_robust_energy_derivative_is_the_dissipation():
     """Continuous law, exact model, no integral: along the closed loop
     ``dSigma/dt = -e_dot^T (Y + D + kd_mass M(q)) e_dot`` (the layers' storage plus the
@@ -144,6 +147,7 @@ def test_robust_energy_derivative_is_the_dissipation():
     np.testing.assert_allclose(dV, want, rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_robust_lyapunov_functions_along_a_trajectory():
     """``hold="acceleration"``, exact model, no integral: the composite ``Sigma`` is
     nonincreasing at every sample (to the integrator's tolerance: the state is accurate
@@ -166,6 +170,7 @@ def test_robust_lyapunov_functions_along_a_trajectory():
 
 
 @pytest.mark.parametrize("hold", ["acceleration", "torque"])
+@pytest.mark.slow
 def test_robust_integral_removes_the_static_error_of_a_wrong_model(hold):
     """Model: E -20 %, density +10 %, tip load +10 %. Without integral action the loop
     settles off the target by what the PD+ stiffness leaves of the static force error;
@@ -187,6 +192,7 @@ def test_robust_integral_removes_the_static_error_of_a_wrong_model(hold):
     np.testing.assert_allclose(xi, xi_star, rtol=0, atol=1e-4 * np.abs(xi_star).max())
 
 
+@pytest.mark.slow
 def test_robust_held_restarts_a_run():
     """``held.restarted(t1)`` continues a run: 1 s + 1 s equals 2 s (integral state and
     its clock carried; tolerance: the integrator's first step differs, rtol 1e-6)."""
@@ -217,6 +223,7 @@ def test_bad_arguments():
         RobustStrainRegulator((0, 1), kp=1.0)
 
 
+@pytest.mark.slow
 def test_path_shaping_bounds_the_bandwidth_at_both_ends():
     """``q_from``: ``Kp``'s inertia term is twice the parallel sum of the inertias at the
     start and the target, so ``omega^2 M_path <= 2 omega^2 M(q)`` at either end (the

@@ -16,6 +16,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -81,6 +82,7 @@ def close(a, b, rel, scale=None):
 
 @settings(**CASES)
 @given(STATES)
+@pytest.mark.slow
 def test_mass_matrix_is_spd_and_the_hessian_of_kinetic_energy(state):
     q, qd, code, orc = evaluate(*state)
     M = code["M"]
@@ -94,6 +96,7 @@ def test_mass_matrix_is_spd_and_the_hessian_of_kinetic_energy(state):
 
 @settings(**CASES)
 @given(STATES)
+@pytest.mark.slow
 def test_coriolis_is_the_euler_lagrange_vector(state):
     q, qd, code, orc = evaluate(*state)
     t = code["terms"]

@@ -52,6 +52,7 @@ def test_coefficients_continuous_at_switch():
 
 
 @pytest.mark.parametrize("n,bend", [(1, 4.0), (3, 3.0)])
+@pytest.mark.slow
 def test_fast_path_matches_oracle_strong_bends(n, bend):
     """Strong bends put x |k| above 2 (closed-form branch) at some points."""
     arm = ss.paper_arm(n, added_mass=0.5, drag_tangent=0.3, piece_length=jnp.linspace(0.4, 0.8, n))
@@ -69,6 +70,7 @@ def test_fast_path_matches_oracle_strong_bends(n, bend):
                                    atol=1e-15 * float(jnp.abs(s).max()))
 
 
+@pytest.mark.slow
 def test_fast_path_gradient_at_straight_rod():
     arm = ss.paper_arm(2)
     q0 = ss.rest_strain(arm)

@@ -40,6 +40,7 @@ class Probe(S.Controller):
         return dict(q=q, qd=qd)
 
 
+@pytest.mark.slow
 def test_a_new_controller_runs_unchanged_and_sees_the_true_state_by_default():
     sol = S.simulate(ARM, Probe(), REF, t1=0.2, h_fast=0.01, slow_every=2)
     assert int(sol.status) == 0
@@ -57,6 +58,7 @@ def test_delay_shows_the_state_whole_periods_old():
     np.testing.assert_array_equal(seen[:d], np.repeat(true[:1], d, 0))  # the initial state
 
 
+@pytest.mark.slow
 def test_noise_is_seeded_gaussian_and_vmaps_over_keys():
     std = 1e-3
     # Torque hold: the noisy sample is what acts (with hold="acceleration" the torque
@@ -81,6 +83,7 @@ def test_noise_is_seeded_gaussian_and_vmaps_over_keys():
     np.testing.assert_array_equal(zero.q, S.simulate(ARM, Probe(), REF, **kw).q)
 
 
+@pytest.mark.slow
 def test_torque_hold_converges_to_the_continuous_law_at_first_order():
     """A zero-order hold of period h differs from the continuously re-formed law by O(h)
     (PD; SPT's torque hold is checked against its schedule in tests/test_simulate.py)."""
@@ -95,6 +98,7 @@ def test_torque_hold_converges_to_the_continuous_law_at_first_order():
     assert gaps[1] < 0.7 * gaps[0] and gaps[1] > 0.3 * gaps[0], gaps
 
 
+@pytest.mark.slow
 def test_saturation_bounds_the_applied_force():
     free = S.simulate(ARM, PD, REF, t1=0.2, h_fast=0.01, slow_every=2, hold="torque")
     peak = float(jnp.max(jnp.abs(free.u)))

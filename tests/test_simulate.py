@@ -71,6 +71,7 @@ def _discrete_design(sol, ctrl):
 
 
 @pytest.mark.parametrize("plant", ["full", "decomposed"])
+@pytest.mark.slow
 def test_targets_held_follow_the_discrete_design_exactly(runs, plant):
     """On the full PCS plant (and on the decomposed scheme) the held-target loop is the
     two-rate sampled double integrator of the design: any error in the block algebra,
@@ -96,6 +97,7 @@ def test_targets_held_follow_the_discrete_design_exactly(runs, plant):
         assert sol.num_slow_steps.shape == (10,)
 
 
+@pytest.mark.slow
 def test_decomposed_tracks_full_and_records(runs):
     full, dec = runs["full"], runs["decomposed"]
     # At the slow boundaries they differ only through eps sampled at the frozen slow
@@ -112,6 +114,7 @@ def test_decomposed_tracks_full_and_records(runs):
     assert full.stats["num_steps"] == n and full.stats["num_periods"] == n
 
 
+@pytest.mark.slow
 def test_compiles_once_and_the_slow_torque_is_held_for_m_fast_periods():
     """Torque hold, decomposed plant: ``u_s`` changes exactly every ``h_s / h_f`` periods,
     the slow solves count ``t1 / h_s``, and new gains do not retrace."""
@@ -136,6 +139,7 @@ def test_compiles_once_and_the_slow_torque_is_held_for_m_fast_periods():
     assert not np.allclose(a.q, b.q)
 
 
+@pytest.mark.slow
 def test_failures_are_reported_with_time_and_state(runs):
     """A non-finite initial state: status NONFINITE at t = 0 (throw=False), a clear
     ``SimulationError`` naming the time and the state (throw=True)."""
@@ -149,6 +153,7 @@ def test_failures_are_reported_with_time_and_state(runs):
         simulate_spt(ARM, _ctrl(), REF, q0=bad, **kw)
 
 
+@pytest.mark.slow
 def test_exhausted_step_budget_is_reported():
     arm = S.paper_arm(2, quadrature_points=1)
     part, ref = Partition.proximal(2, 1), SetPoint.uniform(2, [0, 0, 0, 1, 0.3, 0])
@@ -163,6 +168,7 @@ def test_exhausted_step_budget_is_reported():
         jax.block_until_ready(eqx.filter_jit(lambda c: simulate_spt(arm, c, ref, **kw).q)(ctrl))
 
 
+@pytest.mark.slow
 def test_model_argument_is_the_controllers_arm():
     """``model=`` equal to the plant reproduces the exact-model run; a wrong stiffness in
     the model changes the closed loop (the inversion uses the model, the plant the arm)."""
@@ -181,6 +187,7 @@ def test_model_argument_is_the_controllers_arm():
     assert float(jnp.max(jnp.abs(wrong.q - exact.q))) > 1e-3
 
 
+@pytest.mark.slow
 def test_vmap_over_controllers_isolates_a_diverging_member(runs):
     """A batch of controllers (gain leaves batched): the unstable member fails alone."""
     ctrls = eqx.filter_vmap(_ctrl)(jnp.array([5.0, 1e9]), jnp.array([0.5, 0.5]))
@@ -193,6 +200,7 @@ def test_vmap_over_controllers_isolates_a_diverging_member(runs):
         raise_if_failed(sols, "batch")
 
 
+@pytest.mark.slow
 def test_experiment_1_full_plant_settles():
     """The paper's experiment 1 (its quick configuration, as ``experiments.two_axis --quick``
     runs it; compiled once per session) on the full plant: inside the 2 % band, final error
@@ -212,6 +220,7 @@ def test_experiment_1_full_plant_settles():
     np.testing.assert_allclose(e_s, -0.5 * (1 + t) * np.exp(-t), atol=0.02)
 
 
+@pytest.mark.slow
 def test_pd_converges_and_its_lyapunov_function_decreases():
     """PD (paper gains) on the full plant: ``V`` never increases along the run and drops
     100-fold in 3 s; the target is an exponentially stable equilibrium (its slowest mode,

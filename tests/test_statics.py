@@ -35,6 +35,7 @@ def _tip(arm, q):
     return g[0, 3], g[1, 3], math.atan2(g[1, 0], g[0, 0])
 
 
+@pytest.mark.slow
 def test_residual_is_round_off():
     arm = _arm(force=10.0)
     q, info = ss.equilibrium(arm, return_info=True)
@@ -48,6 +49,7 @@ def test_residual_is_round_off():
     assert np.linalg.eigvalsh(np.asarray(_hessian(arm, q))).min() > 0
 
 
+@pytest.mark.slow
 def test_small_load_matches_linear_pcs():
     # 1 mN: deflection 1.5e-4 L, geometric nonlinearity ~ (y/L)^2 = 2e-8 of the linear value.
     for N in (1, 2):
@@ -69,6 +71,7 @@ def test_constant_generalised_force_is_balanced():
                                atol=1e-14)
 
 
+@pytest.mark.slow
 def test_load_continuation_succeeds_where_one_newton_solve_fails():
     arm = _arm(force=60.0)  # F L^2 / (E J) = 28
     # One Newton solve from the rest strain, with the stability gate: at the straight rod the

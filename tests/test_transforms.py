@@ -51,6 +51,7 @@ def test_forward_dynamics_is_the_cholesky_solve_and_traces_once():
         np.testing.assert_allclose(M @ qdd, s + u, rtol=0, atol=1e-11 * float(jnp.max(jnp.abs(s + u))))
 
 
+@pytest.mark.slow
 def test_vmap_over_states_and_parameters():
     states = [bent_state(ARM, b, seed) for seed, b in enumerate((0.0, 0.5, 1.5))]
     q = jnp.stack([s[0] for s in states])
@@ -87,6 +88,7 @@ def _directions(seed):
 
 
 @pytest.mark.parametrize("moving", [False, True], ids=["at_rest", "moving"])
+@pytest.mark.slow
 def test_grad_at_the_straight_rod_is_finite(moving):
     """theta = 0 (series branch) and v = 0 at rest (drag's |v|): no NaN in any derivative."""
     qd = _directions(9)[0] if moving else jnp.zeros(ARM.dof)
@@ -101,6 +103,7 @@ def test_grad_at_the_straight_rod_is_finite(moving):
 
 @pytest.mark.parametrize("state", [(0, 0.0, False), (1, 0.0, True), (2, 1.0, True)],
                          ids=["straight_at_rest", "straight_moving", "bent"])
+@pytest.mark.slow
 def test_jvp_vjp_match_finite_differences(state):
     """jvp and vjp of qdd w.r.t. (q, qd, young) against central differences."""
     seed, bend, moving = state
