@@ -21,7 +21,7 @@ strain) and returns a :class:`soro_spt.control.Controller` for its arm:
 
 from __future__ import annotations
 
-__all__ = ["CONTROLLERS", "INITIAL_GAINS", "ROBUST_DEFAULTS", "make"]
+__all__ = ["CONTROLLERS", "GAINS", "INITIAL_GAINS", "ROBUST_DEFAULTS", "check_gains", "make"]
 
 #: The robust regulator's default gains (docs/controllers.md, "A robust two-rate strain regulator").
 ROBUST_DEFAULTS = dict(omega=6.0, zeta=1.0, gravity_margin=0.5, ki=1.0)
@@ -58,12 +58,6 @@ def _ct(config, partition, **gains):
 def _robust(config, partition, model=None, **gains):
     import soro_spt
 
-    allowed = set(ROBUST_DEFAULTS) | {"ki_fast", "ki_slow", "feedforward_rate", "damping",
-                                      "coupled", "shape_from"}
-    unknown = sorted(set(gains) - allowed)
-    if unknown:
-        raise ValueError(f"the robust regulator's gains are {', '.join(sorted(allowed))}; "
-                         f"got {unknown[0]!r}")
     if "strain" not in config:
         raise ValueError("the robust regulator needs the configuration's set point "
                          "(config['strain']) to shape its gains")
@@ -75,20 +69,49 @@ def _robust(config, partition, model=None, **gains):
     g.setdefault("ki_slow", ki)
     model = soro_spt.paper_arm(config["pieces"]) if model is None else model
     q_d = soro_spt.SetPoint.uniform(config["pieces"], config["strain"]).q
-    shape_from = g.pop("shape_from", "target")
-    if shape_from not in SHAPE_FROM:
-        raise ValueError(f"the robust regulator's shape_from must be one of {SHAPE_FROM}, "
-                         f"got {shape_from!r}")
-    q_from = soro_spt.rest_strain(model) if shape_from == "start" else None
+    q_from = soro_spt.rest_strain(model) if g.pop("shape_from", "target") == "start" else None
     return soro_spt.RobustStrainRegulator.shaped(partition, model, q_d, q_from=q_from, **g)
 
 
 CONTROLLERS = {"spt": _spt, "pd": _pd, "ct": _ct, "robust": _robust}
 
 
-def make(name: str, config: dict, partition, **gains):
-    """The controller ``name`` for ``config`` (gains default to the configuration's;
-    ``robust`` also takes ``model=``, the arm its gains are designed on)."""
+#: The gains (keyword arguments of :func:`make`) each controller takes.
+GAINS = {"spt": ("kp", "kd", "tau"), "pd": ("kp", "kd"), "ct": ("kp", "kd", "tau", "fast_tau"),
+         "robust": (*ROBUST_DEFAULTS, "ki_fast", "ki_slow", "feedforward_rate", "damping",
+                    "coupled", "shape_from")}
+
+
+def _choices():
+    """The robust regulator's design choices by name: the values each may take."""
+    from soro_spt.control.robust import DAMPING, FEEDFORWARD_RATES
+
+    return {"feedforward_rate": FEEDFORWARD_RATES, "damping": DAMPING, "shape_from": SHAPE_FROM}
+
+
+def check_gains(name: str, gains: dict) -> None:
+    """``ValueError`` unless ``name`` is a controller and ``gains`` are its gains, each a
+    number or (a design choice) one of its values; cheap: call it before compiling."""
     if name not in CONTROLLERS:
         raise ValueError(f"controller must be one of {sorted(CONTROLLERS)}, got {name!r}")
-    return CONTROLLERS[name](config, partition, **gains)
+    unknown = sorted(set(gains) - set(GAINS[name]))
+    if unknown:
+        raise ValueError(f"the {name} controller's gains are {', '.join(sorted(GAINS[name]))}; "
+                         f"got {unknown[0]!r}")
+    choices = _choices() if name == "robust" else {}
+    for key, value in gains.items():
+        if key in choices:
+            if value not in choices[key]:
+                raise ValueError(f"the {name} controller's {key} must be one of "
+                                 f"{choices[key]}, got {value!r}")
+        elif isinstance(value, str):
+            raise ValueError(f"the {name} controller's {key} must be a number, got {value!r}")
+
+
+def make(name: str, config: dict, partition, *, model=None, **gains):
+    """The controller ``name`` for ``config`` (gains default to the configuration's, and
+    are checked by :func:`check_gains`; ``robust`` also takes ``model=``, the arm its gains
+    are designed on)."""
+    check_gains(name, gains)
+    extra = {} if model is None else dict(model=model)
+    return CONTROLLERS[name](config, partition, **extra, **gains)

@@ -253,6 +253,9 @@ def _main(argv):
     gains = _gains(a.gain)
     cli.check_writable(json_path=a.json)
     cli.start_jax(a)
+    from experiments import controllers
+
+    controllers.check_gains(a.controller, gains)
     import numpy as np
 
     label = (f"{a.controller}, experiment {a.experiment if not a.quick else 1} "

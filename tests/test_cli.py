@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from benchmarks import bench_regulation
-from experiments import cli, five_axis, records, sweep_gains, tune_gains, two_axis
+from experiments import cli, five_axis, records, robust_box, sweep_gains, tune_gains, two_axis
 from soro_spt import precision
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -51,6 +51,10 @@ BAD = [
     (tune_gains, ["--tune", "ki"], "--tune"),
     (tune_gains, NAN_STRAIN, "--strain"),
     (bench_regulation, ["--repeat", "0"], "--repeat"),
+    (robust_box, ["--gain", "shape_from=bogus"], "shape_from must be one of"),
+    (robust_box, ["--gain", "foo=1"], "got 'foo'"),
+    (robust_box, ["--gain", "omega=fast"], "omega must be a number"),
+    (robust_box, ["--controller", "spt", "--gain", "omega=1"], "got 'omega'"),
 ]
 
 

@@ -37,10 +37,13 @@ from .gains import apply_gain, check_gain, check_gain_dim
 from .protocol import Controller
 from .references import tracking_errors
 
-__all__ = ["RobustStrainRegulator", "RobustHeld", "FEEDFORWARD_RATES", "parallel_sum"]
+__all__ = ["RobustStrainRegulator", "RobustHeld", "FEEDFORWARD_RATES", "DAMPING", "parallel_sum"]
 
 #: Where the slow layer's static feedforward ``K_m (q^d - q*) - G_m(q)`` is formed.
 FEEDFORWARD_RATES = ("fast", "slow")
+#: Where :meth:`RobustStrainRegulator.shaped` takes the damping's inertia: at each sample
+#: or at the set point.
+DAMPING = ("sample", "target")
 
 
 class RobustHeld(eqx.Module):
@@ -153,7 +156,7 @@ class RobustStrainRegulator(Controller):
         dG = jax.jacfwd(lambda q: ModelTerms(model, q, None).gravity_and_tip())(q_d)
         omega, zeta = as_float_array(omega), as_float_array(zeta)
         kp = omega**2 * M + gravity_margin * _abs_symmetric(dG)
-        if damping not in ("sample", "target"):
+        if damping not in DAMPING:
             raise ValueError(f"damping must be 'sample' (Kd = 2 zeta omega M_m(q) at each "
                              f"sample) or 'target' (M_m(q^d)), got {damping!r}")
         d = 2 * zeta * omega
