@@ -336,7 +336,6 @@ def _confirm(period):
 
 def run_spt(pieces, fast, cfg=SPT, repeat=1):
     """The SPT row with the paper's gains: ``(record, Trajectory)``."""
-
     config, arm, partition, ref = _setup(pieces, fast)
     ctrl = controllers.make("spt", config, partition)
     settings = dict(t1=cfg["t1"], h_fast=cfg["h_fast"], slow_every=cfg["slow_every"],
@@ -356,7 +355,6 @@ def run_pd(pieces, cfg=PD, full=False, repeat=1, solver="dopri5", fast=None):
     """The PD row with the paper's gains: ``(record, Trajectory)``; one run of
     ``cfg["t1"]`` s, extrapolated, or (``full``) continued until it settles."""
     import numpy as np
-
 
     config, arm, partition, ref = _setup(pieces, fast or pieces - 1)
     ctrl = controllers.make("pd", config, partition)
@@ -424,7 +422,6 @@ KEEPS_PLANT = ("pd", "robust")
 def initial_gains(name):
     """Where tuning starts: INITIAL_GAINS here, else experiments.controllers'
     INITIAL_GAINS, else the paper's kp, kd."""
-
     extra = getattr(controllers, "INITIAL_GAINS", {})
     return dict(INITIAL_GAINS.get(name) or extra.get(name) or {"kp": KP, "kd": KD})
 

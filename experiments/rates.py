@@ -353,14 +353,14 @@ def figure(rows, path):
     """One panel per controller and hold: the spectral radius over ``h_f`` x ``m`` on a
     log colour scale (blue stable, red unstable, white at 1), each cell labelled, the
     radius-1 contour in black."""
-    from soro_spt import plotting
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
     from matplotlib.colors import TwoSlopeNorm
+
+    from soro_spt import plotting
 
     panels = list(dict.fromkeys((r["controller"], r["hold"]) for r in rows))
     hs = sorted({r["h_fast"] for r in rows})

@@ -334,10 +334,10 @@ def figures(rows, out, settings):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import matplotlib.transforms as mtransforms
-
-    from soro_spt import plotting
     import numpy as np
     from matplotlib.lines import Line2D
+
+    from soro_spt import plotting
 
     controllers = list(dict.fromkeys(r["controller"] for r in rows))
     colors = dict(zip(controllers, plt.rcParams["axes.prop_cycle"].by_key()["color"]))

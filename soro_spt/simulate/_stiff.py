@@ -17,8 +17,8 @@ factorisation per period) and ``Kq``, ``Kqd`` the controller's own linear feedba
 when its law acts between samples (:meth:`Controller.feedback_gains`: PD's ``Kp``,
 ``Kd``; zero for a torque held over the period). Constant terms do not matter: the
 split only moves the stiff linear part from the explicit to the implicit side.
-``f_I`` is linear with a constant Jacobian, so the Newton iterations of the implicit stages are cheap (no Jacobian of the arm's dynamics by
-automatic differentiation, which is what makes a fully implicit solver such as
+``f_I`` is linear with a constant Jacobian, so the Newton iterations of the implicit
+stages are cheap (no Jacobian of the arm's dynamics by automatic differentiation, which is what makes a fully implicit solver such as
 ``diffrax.Kvaerno5`` slow here: ~20 ms per step at 6 pieces), and ``f_E`` keeps only a
 residual stiffness ``(M(q)^{-1} - M_k^{-1})(K, Y)``, small while ``q`` stays near
 ``q_k`` over a period. The IMEX method is a diffrax additive Runge--Kutta solver
@@ -91,7 +91,8 @@ def imex_solver(order: int = 4) -> diffrax.AbstractSolver:
     """diffrax's ``KenCarp{order}`` with Newton's method on the implicit stages (tolerances
     from the step-size controller). Newton, not diffrax's default ``VeryChord``: with
     ``VeryChord`` the KenCarp stages of this split were rejected until the step hit
-    ~1e-6 s (diffrax 0.7.2; docs/performance.md); ``f_I`` is linear, so Newton converges in one iteration and its Jacobian is a constant matrix."""
+    ~1e-6 s (diffrax 0.7.2; docs/performance.md); ``f_I`` is linear, so Newton converges
+    in one iteration and its Jacobian is a constant matrix."""
     return IMEX_SOLVERS[order](root_finder=diffrax.with_stepsize_controller_tols(optx.Newton)())
 
 
