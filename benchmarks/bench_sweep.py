@@ -55,6 +55,10 @@ def _parse(argv=None):
     ap.add_argument("--fast", type=int, default=4)
     ap.add_argument("--loop", type=int, default=None, help="members in the loop of single runs")
     ap.add_argument("--scaling-batch", type=int, default=None, help="batch for the device scaling")
+    ap.add_argument("--fast-loops", action=argparse.BooleanOptionalAction, default=True,
+                    help="XLA:CPU's small-loop option (a closed loop without custom calls "
+                         "compiled into one kernel; docs/performance.md; default on)")
+    ap.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--json", default=None)
     ap.add_argument("--_throughput", type=int, default=None, help=argparse.SUPPRESS)
@@ -125,12 +129,11 @@ def _throughput(fn, params, layout="auto", chunk_size=None):
 
 def main(argv=None):
     a = _parse(argv)
-    if a.devices is not None:
-        if "jax" in sys.modules:
-            raise SystemExit("--devices must be set before JAX starts (run as a fresh process)")
-        flags = os.environ.get("XLA_FLAGS", "")
-        os.environ["XLA_FLAGS"] = (
-            f"{flags} --xla_force_host_platform_device_count={a.devices}".strip())
+    if a.devices is not None and "jax" in sys.modules:
+        raise SystemExit("--devices must be set before JAX starts (run as a fresh process)")
+    from experiments import cli
+
+    cli.start_jax(a, host_devices=a.devices, fast_loops=a.fast_loops)
     if a._throughput is not None:  # child process for the device-scaling runs
         fn, batch = _setup(a)
         mps, dt, ndev, res = _throughput(fn, batch(a._throughput))
@@ -144,7 +147,7 @@ def main(argv=None):
 
     from soro_spt.sweep import default_chunk_size, default_layout
 
-    out = {"pieces": a.pieces, "t1": a.t1, "device": str(jax.devices()[0]),
+    out = {"pieces": a.pieces, "t1": a.t1, "fast_loops": a.fast_loops, "device": str(jax.devices()[0]),
            "device_kind": jax.devices()[0].device_kind, "devices": len(jax.devices()),
            "default_layout": default_layout(), "default_chunk_size": default_chunk_size(),
            "xla_flags": os.environ.get("XLA_FLAGS", ""), "nproc": os.environ.get("NPROC"),
@@ -220,7 +223,8 @@ def main(argv=None):
             env = {key: v for key, v in os.environ.items() if key != "XLA_FLAGS"}
             cmd = [sys.executable, "-m", "benchmarks.bench_sweep", "--t1", str(a.t1),
                    "--pieces", str(a.pieces), "--fast", str(a.fast), "--devices", str(k),
-                   "--_throughput", str(a.scaling_batch)]
+                   "--_throughput", str(a.scaling_batch),
+                   "--fast-loops" if a.fast_loops else "--no-fast-loops"]
             r = subprocess.run(cmd, env=env, capture_output=True, text=True,
                                cwd=os.path.join(os.path.dirname(__file__), ".."))
             if r.returncode != 0:

@@ -159,3 +159,25 @@ def accelerations(inertia, coupling, own, distal, wrench, force, tip_wrench):
 
     _, qdd = jax.lax.scan(outward, jnp.zeros_like(v[0]), (L, Vu, v, Sa, Sc))
     return qdd
+
+
+def generalised_inertial_forces(inertia, coupling, own, distal, wrench, qdd, tip_wrench):
+    r"""``M(q) qdd`` minus the points' and the tip's wrenches projected on the strains of the
+    pieces before them, (N, 6, 1): the left side of the strain equations of the module
+    docstring, ``D_n qdd_n + H_n^T alpha_n + S_n^T F_{n+1}``, at a given ``qdd``.
+
+    Two sums, no solve: ``alpha_n = sum_{j<n} S_j qdd_j`` (base to tip) and
+    ``F_{n+1} = sum_{m>n} (Is_m alpha_m + H_m qdd_m - w_m) - W_tip`` (tip to base).
+    With ``f_n`` the generalised bias force of :func:`accelerations` (without ``u``), the
+    generalised force that produces ``qdd`` is ``u_n = (this)_n - f_n`` (inverse dynamics).
+
+    **Arguments:** as :func:`accelerations`, with ``qdd`` (N, 6, 1) in place of ``force``.
+    """
+    Sa, Sc = distal
+    per_piece = jax.vmap
+    Sq = per_piece(_apply)(Sa, Sc, qdd)
+    alpha = jnp.cumsum(Sq, 0) - Sq
+    G = per_piece(_matmul)(inertia, alpha) + per_piece(_matmul)(coupling, qdd) - wrench
+    after = jnp.cumsum(G[::-1], 0)[::-1] - G - tip_wrench
+    return (per_piece(_matmul)(own, qdd) + per_piece(_matmul)(jnp.swapaxes(coupling, -1, -2), alpha)
+            + per_piece(_project)(Sa, Sc, after))

@@ -4,7 +4,7 @@ r"""PCS Cosserat dynamics (docs/model.md):
 
 Two implementations that must agree (the tests check it):
 
-- the *fast path* (:func:`forward_dynamics`, :func:`mass_matrix`,
+- the *fast path* (:func:`forward_dynamics`, :func:`inverse_dynamics`, :func:`mass_matrix`,
   :func:`noncontrol_forces`, :func:`mass_and_forces`), O(N K + N^2) and never
   forming ``C1``, ``C2``, ``D``:
 
@@ -30,6 +30,8 @@ Two implementations that must agree (the tests check it):
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -214,6 +216,60 @@ def solve_mass(M, b):
     return jsl.cho_solve(jsl.cho_factor(M), b)
 
 
+class PieceTerms(NamedTuple):
+    """What both passes of :mod:`soro_spt.articulated` take, per piece, at one state: the
+    inertias ``(Is, H, D)`` (N, 6, 6), the distal blocks ``(Sa, Sc)``, the points' wrenches
+    ``w`` and the generalised bias forces ``f`` without ``u`` (N, 6, 1), the tip wrench (6, 1).
+
+    One set serves both :func:`accelerations_of` and :func:`forces_for` (a computed-torque
+    law and the plant's response at the same state share their kinematics)."""
+
+    inertia: jax.Array
+    coupling: jax.Array
+    own: jax.Array
+    distal: tuple
+    wrench: jax.Array
+    force: jax.Array
+    tip_wrench: jax.Array
+
+
+def piece_terms(arm: Arm, q, qd) -> PieceTerms:
+    """:class:`PieceTerms` of ``arm`` at ``(q, qd)``: O(N K)."""
+    q, qd = check_strain(arm, q), check_strain(arm, qd, "qd")
+    warn_if_float32(q)
+    local = local_kinematics(arm, q, qd)
+    frames = chain(local)
+    own, wrench = _piece_wrenches(local, frames, _point_wrenches(arm, local, frames))
+    force = (own + _elastic_viscous(arm, q, qd).reshape(arm.num_pieces, 6))[..., None]
+    Is, ZC, D = (a[..., 0] for a in _base_frame_inertias(arm, local, frames))
+    return PieceTerms(Is, ZC, D, _distal_blocks(local, frames), wrench, force, _tip_wrench(arm, frames))
+
+
+def accelerations_of(pieces: PieceTerms, u=None) -> jax.Array:
+    """``qdd = M^{-1} (s + u)`` (6N,) from :class:`PieceTerms` (articulated-body recursion)."""
+    force = pieces.force
+    if u is not None:
+        u = jnp.asarray(u)
+        if u.shape != (force.shape[0] * 6,):
+            raise ValueError(f"u must have shape ({force.shape[0] * 6},) = 6 x num_pieces, "
+                             f"got shape {u.shape}")
+        force = force + u.reshape(force.shape)
+    return articulated.accelerations(pieces.inertia, pieces.coupling, pieces.own, pieces.distal,
+                                     pieces.wrench, force, pieces.tip_wrench).reshape(-1)
+
+
+def forces_for(pieces: PieceTerms, qdd) -> jax.Array:
+    """``u = M qdd - s`` (6N,) from :class:`PieceTerms` (two sums over the pieces, no solve)."""
+    qdd = jnp.asarray(qdd)
+    if qdd.shape != (pieces.force.shape[0] * 6,):
+        raise ValueError(f"qdd must have shape ({pieces.force.shape[0] * 6},) = 6 x num_pieces, "
+                         f"got shape {qdd.shape}")
+    lhs = articulated.generalised_inertial_forces(
+        pieces.inertia, pieces.coupling, pieces.own, pieces.distal, pieces.wrench,
+        qdd.reshape(pieces.force.shape), pieces.tip_wrench)
+    return (lhs - pieces.force).reshape(-1)
+
+
 def forward_dynamics(arm: Arm, q, qd, u=None) -> jax.Array:
     r"""Generalised accelerations ``qdd = M(q)^{-1} (s(q, qd) + u)``, (6N,). ``u`` defaults to 0.
 
@@ -224,19 +280,24 @@ def forward_dynamics(arm: Arm, q, qd, u=None) -> jax.Array:
 
     **Arguments:** ``q``, ``qd``, ``u``: (6N,) strains, strain rates, generalised control forces.
     """
-    q, qd = check_strain(arm, q), check_strain(arm, qd, "qd")
-    warn_if_float32(q)
-    local = local_kinematics(arm, q, qd)
-    frames = chain(local)
-    own, wrench = _piece_wrenches(local, frames, _point_wrenches(arm, local, frames))
-    tau = _elastic_viscous(arm, q, qd)
-    if u is not None:
-        tau = tau + check_strain(arm, u, "u")
-    Is, ZC, D = (a[..., 0] for a in _base_frame_inertias(arm, local, frames))
-    force = (own + tau.reshape(arm.num_pieces, 6))[..., None]
-    qdd = articulated.accelerations(Is, ZC, D, _distal_blocks(local, frames), wrench, force,
-                                    _tip_wrench(arm, frames))
-    return qdd.reshape(-1)
+    pieces = piece_terms(arm, q, qd)
+    return accelerations_of(pieces, None if u is None else check_strain(arm, u, "u"))
+
+
+def inverse_dynamics(arm: Arm, q, qd, qdd) -> jax.Array:
+    r"""The generalised force that gives the accelerations ``qdd``:
+    ``u = M(q) qdd - s(q, qd)``, (6N,).
+
+    The same per-piece terms as :func:`forward_dynamics` (:func:`piece_terms`) and two
+    sums over the pieces (:func:`soro_spt.articulated.generalised_inertial_forces`),
+    O(N K), without forming ``M`` and without a solve.
+    ``forward_dynamics(arm, q, qd, inverse_dynamics(arm, q, qd, a)) = a`` to round-off
+    (``tests/test_articulated.py``). Computed-torque laws (``M qdd* - s``) use it.
+
+    **Arguments:** ``q``, ``qd``, ``qdd``: (6N,) strains, strain rates, strain accelerations.
+    """
+    pieces = piece_terms(arm, q, qd)
+    return forces_for(pieces, check_strain(arm, qdd, "qdd"))
 
 
 def potential_energy(arm: Arm, q) -> jax.Array:

@@ -3,7 +3,8 @@ r"""The model evaluated at one state, lazily: what a controller (and the plant) 
 A :class:`ModelTerms` holds an :class:`~soro_spt.Arm` and a state ``(q, qd)`` and
 computes, on first request and once per trace, the quantities controllers use:
 ``(M, s)`` (:func:`~soro_spt.mass_and_forces`), the mass matrix alone, the
-gravity/buoyancy/tip-load force, and the accelerations under a given torque.
+gravity/buoyancy/tip-load force, the accelerations under a given torque and the
+torque that gives given accelerations.
 Sharing one object between the plant and a controller that uses the exact model
 means the model is evaluated once per state. It is a plain Python object, created
 inside traced code; it is never carried across a ``jit``/``scan`` boundary.
@@ -15,7 +16,8 @@ import jax
 import jax.numpy as jnp
 
 from .arm import Arm, rest_strain
-from .dynamics import forward_dynamics, mass_and_forces, mass_matrix, noncontrol_forces, solve_mass
+from .dynamics import (accelerations_of, forces_for, mass_and_forces, mass_matrix,
+                       noncontrol_forces, piece_terms, solve_mass)
 
 __all__ = ["ModelTerms"]
 
@@ -58,10 +60,24 @@ class ModelTerms:
                     + self.arm.stiffness * (self.q - rest_strain(self.arm)))
         return self._get("gravity_and_tip", compute)
 
+    def pieces(self):
+        """The per-piece terms of the recursion (:func:`~soro_spt.dynamics.piece_terms`)."""
+        return self._get("pieces", lambda: piece_terms(self.arm, self.q, self.qd))
+
     def accelerations(self, u) -> jax.Array:
         """``qdd = M^{-1} (s + u)``: from ``(M, s)`` if already computed, else by
-        :func:`~soro_spt.forward_dynamics` (which need not form ``M``)."""
+        the articulated-body recursion (which need not form ``M``)."""
         if "Ms" in self._cache:
             M, s = self._cache["Ms"]
             return solve_mass(M, s + u)
-        return forward_dynamics(self.arm, self.q, self.qd, u)
+        return accelerations_of(self.pieces(), u)
+
+    def inverse_dynamics(self, qdd) -> jax.Array:
+        """``u = M qdd - s``: from ``(M, s)`` if already computed, else by
+        the recursion's two sums (no ``M``, no solve; the same per-piece terms as
+        :meth:`accelerations`, so a computed-torque law and the plant's response at one
+        state share their kinematics)."""
+        if "Ms" in self._cache:
+            M, s = self._cache["Ms"]
+            return M @ qdd - s
+        return forces_for(self.pieces(), qdd)

@@ -1,5 +1,6 @@
 """forward_dynamics (articulated-body recursion, soro_spt.articulated) against the
-matrix form M^{-1} (s + u) (assembled M, Cholesky): values, derivatives, the straight rod."""
+matrix form M^{-1} (s + u) (assembled M, Cholesky), and inverse_dynamics against
+M qdd - s: values, derivatives, the straight rod."""
 
 import equinox as eqx
 import jax
@@ -30,12 +31,20 @@ def _matrix_solve(arm, q, qd, u):
     return solve_mass(M, s + u)
 
 
+def _matrix_inverse(arm, q, qd, qdd):
+    """The matrix form of the inverse dynamics: ``M qdd - s`` with ``M`` assembled."""
+    M, s = ss.mass_and_forces(arm, q, qd)
+    return M @ qdd - s
+
+
 @eqx.filter_jit
 def _both(arm, q, qd, u):
-    """Recursion with and without u, the Cholesky solve, and (M, s): one compilation per shape."""
+    """Recursion with and without u, the Cholesky solve, (M, s), and the inverse dynamics at
+    the forced accelerations: one compilation per shape."""
     M, s = ss.mass_and_forces(arm, q, qd)
-    return (ss.forward_dynamics(arm, q, qd), ss.forward_dynamics(arm, q, qd, u),
-            _matrix_solve(arm, q, qd, u), M, s)
+    forced = ss.forward_dynamics(arm, q, qd, u)
+    return (ss.forward_dynamics(arm, q, qd), forced, _matrix_solve(arm, q, qd, u), M, s,
+            ss.inverse_dynamics(arm, q, qd, forced), ss.inverse_dynamics(arm, q, qd, u))
 
 
 def _rel(a, b):
@@ -60,7 +69,7 @@ def test_recursion_equals_the_matrix_solve(n, points):
     for seed, bend in enumerate(BENDS):
         q, qd = bent_state(arm, bend, seed)
         u = jnp.asarray(20 * rng.normal(size=arm.dof))
-        free, forced, matrix, M, s = _both(arm, q, qd, u)
+        free, forced, matrix, M, s, back, inverse = _both(arm, q, qd, u)
         scale = float(jnp.max(jnp.abs(M)))
         for qdd, rhs in ((free, s), (forced, s + u)):
             residual = float(jnp.max(jnp.abs(M @ qdd - rhs)))
@@ -69,6 +78,11 @@ def test_recursion_equals_the_matrix_solve(n, points):
         assert _rel(forced, matrix) <= tol, (bend, _rel(forced, matrix), tol)
         assert _rel(free, jnp.linalg.solve(M, s)) <= tol, bend
         assert _rel(forced, free) > 1e-3  # u really reached the recursion
+        # inverse dynamics: M a - s with no solve (u as an acceleration here), and the
+        # torque that gives the forced accelerations is u (a solve's round-off, as above)
+        assert _rel(inverse, M @ u - s) <= 1e-13, (bend, _rel(inverse, M @ u - s))
+        gap = float(jnp.max(jnp.abs(back - u)))  # the forward solve's residual, as above
+        assert gap <= 1e-13 * (scale * float(jnp.max(jnp.abs(forced))) + float(jnp.max(jnp.abs(s)))), bend
 
 
 def test_recursion_equals_the_reference_matrix_form():
@@ -77,8 +91,9 @@ def test_recursion_equals_the_reference_matrix_form():
     q, qd = bent_state(arm, 2.5, seed=5)
     u = jnp.linspace(-30.0, 30.0, arm.dof)
     T = eqx.filter_jit(dynamics_terms)(arm, q, qd)
-    qdd = _both(arm, q, qd, u)[1]  # compiled for this shape above
-    assert _rel(qdd, jnp.linalg.solve(T.M, T.s + u)) <= 1e-12  # cond(M) ~1e4 (measured 4e-14)
+    out = _both(arm, q, qd, u)  # compiled for this shape above
+    assert _rel(out[1], jnp.linalg.solve(T.M, T.s + u)) <= 1e-12  # cond(M) ~1e4 (measured 4e-14)
+    assert _rel(out[6], T.M @ u - T.s) <= 1e-13  # inverse dynamics at qdd = u, no solve
 
 
 def test_spd_solve():
@@ -116,15 +131,23 @@ def test_jvp_and_vjp_equal_those_of_the_matrix_solve(state):
     |k| = 0 (series branch of every coefficient) and, at rest, the drag's |v| = 0.
     The derivative of a solve carries cond(M) (~1e3 here) too: tolerance 1e-10 relative
     (measured <= 1e-13)."""
+    _check_derivatives(ss.forward_dynamics, _matrix_solve, state, (7, 3), value=1e-12, tol=1e-10)
+
+
+def _check_derivatives(f, reference, state, seeds, value, tol):
+    """``f`` against ``reference`` (both ``(arm, q, qd, x) -> (6N,)``) at ``state`` (``seeds``:
+    of the random directions and of the bent state): values
+    to ``value``, the jvp along random ``(dq, dqd, dx)`` and the vjp (every arm parameter,
+    q, qd, x) to ``tol`` relative, all finite."""
     arm = DERIVATIVE_ARM
-    rng = np.random.default_rng(7)
-    q, qd = {"bent": bent_state(arm, 2.0, seed=3), "straight at rest": (STRAIGHT, jnp.zeros(arm.dof)),
+    rng = np.random.default_rng(seeds[0])
+    q, qd = {"bent": bent_state(arm, 2.0, seed=seeds[1]), "straight at rest": (STRAIGHT, jnp.zeros(arm.dof)),
              "straight, stretching": (STRAIGHT, jnp.zeros(arm.dof).at[3].set(0.2))}[state]
-    u, dq, dqd, du, w = (jnp.asarray(rng.normal(size=arm.dof)) for _ in range(5))
-    (v1, t1, g1), (v2, t2, g2) = (_derivatives(fd, arm, q, qd, u, dq, dqd, du, w)
-                                  for fd in (ss.forward_dynamics, _matrix_solve))
-    assert _rel(v1, v2) <= 1e-12
-    assert _rel(t1, t2) <= 1e-10
+    x, dq, dqd, dx, w = (jnp.asarray(rng.normal(size=arm.dof)) for _ in range(5))
+    (v1, t1, g1), (v2, t2, g2) = (_derivatives(fn, arm, q, qd, x, dq, dqd, dx, w)
+                                  for fn in (f, reference))
+    assert _rel(v1, v2) <= value
+    assert _rel(t1, t2) <= tol
     leaves1, leaves2 = jax.tree.leaves(g1), jax.tree.leaves(g2)
     assert len(leaves1) == len(leaves2) > 4
     for a, b in zip(leaves1, leaves2):
@@ -133,4 +156,13 @@ def test_jvp_and_vjp_equal_those_of_the_matrix_solve(state):
         if scale == 0.0:  # a parameter that does not enter this state (zero in both)
             assert float(jnp.max(jnp.abs(a))) <= 1e-14
         else:
-            assert _rel(a, b) <= 1e-10, (a, b)
+            assert _rel(a, b) <= tol, (a, b)
+
+
+@pytest.mark.parametrize("state", ["bent", "straight, stretching"])
+@pytest.mark.slow
+def test_inverse_dynamics_derivatives_equal_those_of_the_matrix_form(state):
+    """jvp and vjp of ``inverse_dynamics`` against those of ``M qdd - s`` (assembled ``M``)
+    for q, qd, qdd and every array parameter of the arm: no solve on either side, so
+    1e-12 relative (and finite at the straight rod's series branch)."""
+    _check_derivatives(ss.inverse_dynamics, _matrix_inverse, state, (11, 4), value=1e-13, tol=1e-12)

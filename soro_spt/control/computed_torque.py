@@ -122,9 +122,9 @@ class ComputedTorqueController(Controller):
         return ComputedTorqueHeld(a=self.target_acceleration(terms.mass_matrix(), q, qd, ref))
 
     def torque(self, terms, q, qd, held):
-        """``M qdd^hold - s`` at the current state (the held torque at a sample)."""
-        M, s = terms.mass_and_forces()
-        return M @ held.a - s
+        """``M qdd^hold - s`` at the current state (the held torque at a sample), by the
+        inverse dynamics."""
+        return terms.inverse_dynamics(held.a)
 
     def diagnostics(self, terms, q, qd, ref, held) -> dict:
         M = terms.mass_matrix()

@@ -139,15 +139,17 @@ class SPTController(Controller):
         return SPTHeld(a_f=a_f, a_s=held.a_s, a_f_hold=held.a_f_hold, u_s=held.u_s)
 
     def torque(self, terms, q, qd, held):
-        """Targets held, torque re-formed: ``[u_f(a_f, a_s); u_s(a_s, a_f)]`` at ``(M, s)``."""
-        M, s = terms.mass_and_forces()
-        return merge(self.partition, self.fast_control(M, s, held.a_f, held.a_s),
-                     self.slow_control(M, s, held.a_s, held.a_f))
+        """Targets held, torque re-formed: ``[u_f(a_f, a_s); u_s(a_s, a_f)]`` at the state.
+
+        The two block rows together are ``M a - s`` with ``a = [a_f; a_s]``: the inverse
+        dynamics at the held targets (:meth:`~soro_spt.ModelTerms.inverse_dynamics`,
+        O(N), no mass matrix)."""
+        return terms.inverse_dynamics(merge(self.partition, held.a_f, held.a_s))
 
     def held_torque(self, terms, q, qd, held):
         """``u_f`` formed at this fast sample, ``u_s`` as formed at the last slow sample."""
-        M, s = terms.mass_and_forces()
-        return merge(self.partition, self.fast_control(M, s, held.a_f, held.a_s), held.u_s)
+        u = terms.inverse_dynamics(merge(self.partition, held.a_f, held.a_s))
+        return merge(self.partition, split(self.partition, u)[0], held.u_s)
 
     def diagnostics(self, terms, q, qd, ref, held) -> dict:
         M = terms.mass_matrix()
