@@ -246,16 +246,40 @@ def piece_terms(arm: Arm, q, qd) -> PieceTerms:
 
 
 def accelerations_of(pieces: PieceTerms, u=None) -> jax.Array:
-    """``qdd = M^{-1} (s + u)`` (6N,) from :class:`PieceTerms` (articulated-body recursion)."""
+    """``qdd = M^{-1} (s + u)`` (6N,) from :class:`PieceTerms` (articulated-body recursion).
+
+    The solve is a ``lax.custom_linear_solve``: ``M v`` by the recursion's two sums
+    (:func:`soro_spt.articulated.generalised_inertial_forces` without bias) and ``M^{-1} b``
+    by the recursion (:func:`soro_spt.articulated.accelerations` without bias). So
+    derivatives never pass through the recursion's scans: the tangent (and, transposed,
+    the cotangent) of ``qdd`` is one more solve of ``dM qdd`` and ``d(s + u)``, and only
+    the sums and the per-piece terms are differentiated (implicit differentiation of
+    ``M qdd = s + u``; ``M`` is symmetric).
+    """
     force = pieces.force
+    n = force.shape[0]
     if u is not None:
         u = jnp.asarray(u)
-        if u.shape != (force.shape[0] * 6,):
-            raise ValueError(f"u must have shape ({force.shape[0] * 6},) = 6 x num_pieces, "
-                             f"got shape {u.shape}")
-        force = force + u.reshape(force.shape)
-    return articulated.accelerations(pieces.inertia, pieces.coupling, pieces.own, pieces.distal,
-                                     pieces.wrench, force, pieces.tip_wrench).reshape(-1)
+        if u.shape != (n * 6,):
+            raise ValueError(f"u must have shape ({n * 6},) = 6 x num_pieces, got shape {u.shape}")
+    inertias = (pieces.inertia, pieces.coupling, pieces.own, pieces.distal)
+    no_wrench, no_tip = jnp.zeros_like(pieces.wrench), jnp.zeros_like(pieces.tip_wrench)
+
+    def mass_times(v):
+        return articulated.generalised_inertial_forces(*inertias, no_wrench, v.reshape(n, 6, 1),
+                                                       no_tip).reshape(-1)
+
+    def mass_solve(_, b):
+        return articulated.accelerations(*inertias, no_wrench, b.reshape(n, 6, 1),
+                                         no_tip).reshape(-1)
+
+    # s = f - (the points' and tip's wrenches projected on the earlier pieces' strains)
+    at_rest = articulated.generalised_inertial_forces(*inertias, pieces.wrench, jnp.zeros_like(force),
+                                                      pieces.tip_wrench)
+    b = (force - at_rest).reshape(-1)
+    if u is not None:
+        b = b + u
+    return jax.lax.custom_linear_solve(mass_times, b, mass_solve, symmetric=True)
 
 
 def forces_for(pieces: PieceTerms, qdd) -> jax.Array:
