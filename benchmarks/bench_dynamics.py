@@ -21,6 +21,10 @@ and for the paper arm (``paper_arm(N)``: gravity, buoyancy, drag, tip load) with
 
 - ``recursion``: :func:`soro_spt.forward_dynamics` (articulated-body recursion, O(N));
 - ``matrix``: ``solve_mass(*mass_and_forces(arm, q, qd))`` (``M`` assembled, LAPACK Cholesky);
+- ``computed torque``: one plant evaluation under a law ``u = M a - s`` (what SPT and the
+  computed-torque baseline cost between samples): ``ID + FD`` (the inverse dynamics and
+  the forward recursion from one set of per-piece terms, as in the closed loop) against
+  ``M, Cholesky`` (``M a - s`` with ``M`` assembled, then the Cholesky solve);
 - ``in-loop``: a jitted fixed-step RK4 rollout of 1 s at dt = 1e-3 from the straight
   rod, divided by its 4000 evaluations; both forms' rollouts timed in interleaved
   rounds: wall clock (min, and median in the JSON) and process CPU time (min; all
@@ -83,6 +87,32 @@ def _forward_dynamics_matrix(arm, q, qd):
     return solve_mass(*ss.mass_and_forces(arm, q, qd))
 
 
+def _target(arm, q, qd):
+    """A computed-torque target acceleration (a stiff PD toward the rest strain)."""
+    import soro_spt as ss
+
+    return -25.0 * (q - ss.rest_strain(arm)) - 10.0 * qd
+
+
+def _computed_torque_recursion(arm, q, qd):
+    """A computed-torque plant evaluation: the law ``u = M a - s`` by the inverse dynamics
+    and the plant's response by the forward recursion, one set of per-piece terms (as
+    ``ModelTerms`` does in the closed loop); no ``M``, no LAPACK."""
+    from soro_spt import dynamics
+
+    pieces = dynamics.piece_terms(arm, q, qd)
+    return dynamics.accelerations_of(pieces, dynamics.forces_for(pieces, _target(arm, q, qd)))
+
+
+def _computed_torque_matrix(arm, q, qd):
+    """The same evaluation with ``(M, s)`` assembled: ``u = M a - s``, ``M^{-1} (s + u)`` by Cholesky."""
+    import soro_spt as ss
+    from soro_spt.dynamics import solve_mass
+
+    M, s = ss.mass_and_forces(arm, q, qd)
+    return solve_mass(M, M @ _target(arm, q, qd))
+
+
 def rk4_rollout(arm, steps, fd):
     """Jitted fixed-step RK4 of ``(q, qd)`` over ``steps`` steps of ``DT`` with ``qdd = fd(arm, q, qd)``."""
     import jax
@@ -131,7 +161,8 @@ def measure(n, points, quick, repeats):
     call_us = float(np.median([_timed(lambda: fd(arm, q0, qd0))[0] for _ in range(50 if quick else 300)])) * 1e6
 
     steps = 200 if quick else int(round(1.0 / DT))
-    forms = {"recursion": ss.forward_dynamics, "matrix": _forward_dynamics_matrix}
+    forms = {"recursion": ss.forward_dynamics, "matrix": _forward_dynamics_matrix,
+             "ct_recursion": _computed_torque_recursion, "ct_matrix": _computed_torque_matrix}
     rolls, out = {}, {"N": n, "points": points, "call_compile_s": call_compile_s, "call_us": call_us}
     finals = {}
     for name, f in forms.items():
@@ -149,6 +180,8 @@ def measure(n, points, quick, repeats):
     qa, qb = finals["recursion"][0], finals["matrix"][0]
     out["rollout_finite"] = bool(jnp.all(jnp.isfinite(qa)))
     out["rollouts_rel_diff"] = float(jnp.max(jnp.abs(qa - qb)) / jnp.max(jnp.abs(qb - q0)))
+    qa, qb = finals["ct_recursion"][0], finals["ct_matrix"][0]
+    out["ct_rel_diff"] = float(jnp.max(jnp.abs(qa - qb)) / jnp.max(jnp.abs(qb - q0)))
 
     batch = 128 if quick else 1024
     rng = np.random.default_rng(0)
@@ -240,6 +273,16 @@ def _print_table(rows):
         print(line)
 
 
+def _print_computed_torque(rows):
+    """Per configuration: one computed-torque plant evaluation (law and response)."""
+    print("\ncomputed-torque plant evaluation (u = M a - s, then qdd), in the RK4 loop, us (wall):")
+    print(f"{'mode':>21} {'N':>3} {'K':>2} {'ID + FD':>8} {'M, Cholesky':>11} {'ratio':>6} {'rel. diff':>9}")
+    for r in rows:
+        print(f"{r['mode']:>21} {r['N']:>3} {r['points']:>2} {r['ct_recursion_us']:>8.1f} "
+              f"{r['ct_matrix_us']:>11.1f} {r['ct_matrix_us'] / r['ct_recursion_us']:>6.1f} "
+              f"{r['ct_rel_diff']:>9.1e}")
+
+
 def _print_best(rows):
     """Per (N, K): each library at its best configuration (wall clock)."""
     if len({r["mode"] for r in rows}) < 2 or not any("soromox_us" in r for r in rows):
@@ -299,6 +342,7 @@ def main(argv=None):
         print(f"mode {mode}: {time.perf_counter() - t0:.0f} s (jax {versions['jax']}, jaxlib {versions['jaxlib']}, "
               f"soromox {versions['soromox']})", flush=True)
     _print_table(rows)
+    _print_computed_torque(rows)
     _print_best(rows)
     if a.json:
         from experiments import _common

@@ -2,11 +2,13 @@
 
     python -m experiments.sweep_gains --quick
     python -m experiments.sweep_gains --controller spt --kp 1 100 8 --kd 0.1 10 8 --chunk-size 16
-    XLA_FLAGS=--xla_force_host_platform_device_count=2 python -m experiments.sweep_gains --quick
+    python -m experiments.sweep_gains --kp 1 100 32 --kd 0.1 10 32 --fast-loops  # 1024 members
     # several processes (any launcher; one line per process):
     python -m experiments.sweep_gains --quick --coordinator 127.0.0.1:12355 --num-processes 2 --process-id 0
 
-Each member is one closed-loop run on the paper's arm (experiment 1's set point,
+Every CPU core is a host device (the members are sharded over them), unless
+XLA_FLAGS already sets a device count; on a GPU machine the GPUs are used. Each
+member is one closed-loop run on the paper's arm (experiment 1's set point,
 partition and horizon by default, experiments/paper.py) with its own Kp and Kd.
 Finished chunks are written to --out/sweep_<controller> and a re-run resumes from
 them. Rows (--json): controller, kp, kd, status, settling_time (2 % band, >= 2 s
@@ -57,8 +59,11 @@ def _parse(argv=None):
                     metavar="M", help="slow period in fast periods (default %(default)s)")
     ap.add_argument("--rtol", type=cli.positive, default=1e-6)
     ap.add_argument("--atol", type=cli.positive, default=1e-8)
-    ap.add_argument("--max-steps", type=cli.positive_int, default=4096,
-                    help="integrator steps per period")
+    ap.add_argument("--max-steps", type=cli.positive_int, default=512,
+                    help="integrator step budget per period (default %(default)s; a member that "
+                         "exhausts it fails with status 1: SPT takes 1 step per period and PD "
+                         "under 70 where they converge, so a larger budget is mostly spent on "
+                         "diverging members; docs/sweeps.md)")
     ap.add_argument("--band", type=cli.fraction, default=records.SETTLING_BAND,
                     help="settling band, fraction of the initial error (default %(default)s)")
     ap.add_argument("--chunk-size", type=cli.positive_int, default=None,
@@ -140,7 +145,7 @@ def main(argv=None):
 def _main(argv):
     a = _parse(argv)
     cli.check_writable(json_path=a.json, folders=(a.out,))
-    jax = cli.start_jax(a)
+    jax = cli.start_jax(a, host_devices=os.cpu_count())  # every core a device
     if a.coordinator:
         jax.distributed.initialize(coordinator_address=a.coordinator,
                                    num_processes=a.num_processes, process_id=a.process_id)
