@@ -157,9 +157,13 @@ def _base_frame_inertias(arm: Arm, local, frames):
 
 
 def _mass(arm: Arm, local, frames):
-    N = arm.num_pieces
-    Is, ZC, own = _base_frame_inertias(arm, local, frames)
-    Sa, Sc = _distal_blocks(local, frames)
+    return _assemble_mass(*_base_frame_inertias(arm, local, frames), _distal_blocks(local, frames))
+
+
+def _assemble_mass(Is, ZC, own, distal):
+    """``M`` from the per-piece inertias (each (N, 6, 6, 1)) and distal blocks."""
+    N = Is.shape[0]
+    Sa, Sc = distal
     S = pw.block_matrix(Sa, jnp.zeros_like(Sa), Sc, Sa)
     Ic = jnp.cumsum(Is[::-1], 0)[::-1] - Is  # inertia of pieces > n, base frame
     P = pw.matmul(Ic, S) + ZC
@@ -280,6 +284,12 @@ def accelerations_of(pieces: PieceTerms, u=None) -> jax.Array:
     if u is not None:
         b = b + u
     return jax.lax.custom_linear_solve(mass_times, b, mass_solve, symmetric=True)
+
+
+def mass_from_pieces(pieces: PieceTerms) -> jax.Array:
+    """``M(q)`` (6N, 6N) assembled from :class:`PieceTerms` (no second kinematics pass)."""
+    return _assemble_mass(pieces.inertia[..., None], pieces.coupling[..., None],
+                          pieces.own[..., None], pieces.distal)
 
 
 def forces_for(pieces: PieceTerms, qdd) -> jax.Array:

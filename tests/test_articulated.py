@@ -166,3 +166,26 @@ def test_inverse_dynamics_derivatives_equal_those_of_the_matrix_form(state):
     for q, qd, qdd and every array parameter of the arm: no solve on either side, so
     1e-12 relative (and finite at the straight rod's series branch)."""
     _check_derivatives(ss.inverse_dynamics, _matrix_inverse, state, (11, 4), value=1e-13, tol=1e-12)
+
+
+def test_model_terms_equal_the_matrix_form():
+    """``ModelTerms`` serves ``M``, ``s``, the accelerations and the inverse dynamics from one
+    set of per-piece terms: they equal ``mass_matrix``, ``mass_and_forces``, the Cholesky
+    solve and ``M a - s`` with ``M`` assembled."""
+    arm = _arm(3, 3)
+    q, qd = bent_state(arm, 2.5, seed=6)
+    a = jnp.linspace(-2.0, 3.0, arm.dof)
+
+    @jax.jit
+    def both(q, qd, a):
+        terms = ss.ModelTerms(arm, q, qd)
+        u = terms.inverse_dynamics(a)
+        M, s = ss.mass_and_forces(arm, q, qd)
+        return (terms.mass_matrix(), terms.s, u, terms.accelerations(u), ss.mass_matrix(arm, q),
+                M, s, M @ a - s, solve_mass(M, s + u))
+
+    Mt, st, ut, at, M0, M, s, u, a_matrix = both(q, qd, a)
+    assert _rel(Mt, M0) <= 1e-15 and _rel(Mt, M) <= 1e-15
+    assert _rel(st, s) <= 1e-13
+    assert _rel(ut, u) <= 1e-13
+    assert _rel(at, a) <= 1e-11 and _rel(at, a_matrix) <= 1e-11  # solves: cond(M) eps
