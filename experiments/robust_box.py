@@ -37,8 +37,8 @@ GROUPS = ("nominal", "singles", "corners")
 SOLVER = dict(rtol=1e-6, atol=1e-8, max_steps=4096)
 #: Design choices among the gains (static: a new program for each value).
 STATIC_GAINS = ("feedforward_rate", "damping", "coupled", "shape_from")
-QUICK_COST = ("experiment 1, the exact model and the two density errors only; about 3 min "
-              "on a busy 2-core CPU, mostly compilation")
+QUICK_COST = ("experiment 1, the exact model and the two density errors only; 32 s on a "
+              "quiet 2-core CPU from an empty compilation cache, 22 s of it compiling")
 
 
 def members(groups=GROUPS):

@@ -29,9 +29,8 @@ DEFAULTS = dict(pieces=CONFIG["pieces"], fast=CONFIG["fast"], t1=CONFIG["t1"],
 #: --quick: a 3-piece arm (2 fast), 2 s horizon at h_f = 0.02 s, 3 Adam steps.
 QUICK = dict(pieces=3, fast=2, t1=2.0, h_fast=0.02, slow_every=5, steps=3)
 QUICK_COST = ("3 pieces (2 fast), 2 s horizon, h_f = 0.02 s, 3 Adam steps. Measured on a "
-              "2-core CPU shared with 5 other jobs: 15 min the first time, 4 min with the "
-              "compilation cache: tracing the reverse-mode closed loop in Python takes most "
-              "of it, and the cache skips only XLA's compilation")
+              "quiet 2-core CPU from an empty compilation cache: 3.3 min, 164 s of it "
+              "compiling the reverse-mode closed loop")
 PAPER_GAINS = {"kp": CONFIG["kp"], "kd": CONFIG["kd"], "tau": 1.0}
 
 
