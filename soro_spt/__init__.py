@@ -4,14 +4,14 @@ from .arm import Arm as Arm
 from .arm import dcm_arm as dcm_arm
 from .arm import paper_arm as paper_arm
 from .arm import rest_strain as rest_strain
-from .dynamics import energy as energy
+from .energies import energy as energy
 from .dynamics import forward_dynamics as forward_dynamics
 from .dynamics import inverse_dynamics as inverse_dynamics
-from .dynamics import kinetic_energy as kinetic_energy
+from .energies import kinetic_energy as kinetic_energy
 from .dynamics import mass_and_forces as mass_and_forces
 from .dynamics import mass_matrix as mass_matrix
 from .dynamics import noncontrol_forces as noncontrol_forces
-from .dynamics import potential_energy as potential_energy
+from .energies import potential_energy as potential_energy
 from .kinematics import backbone as backbone
 from .kinematics import tip_pose as tip_pose
 from .statics import equilibrium as equilibrium

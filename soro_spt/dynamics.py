@@ -33,7 +33,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
@@ -47,7 +46,7 @@ from .precision import warn_if_float32
 from .quadrature import gauss_legendre
 
 
-def _weights(arm: Arm):
+def point_weights(arm: Arm):
     """Gauss-Legendre weights per point, (N, K) in metres."""
     return arm.lengths[:, None] * gauss_legendre(arm.quadrature_points)[1]
 
@@ -67,7 +66,7 @@ def _point_wrenches(arm: Arm, local, frames):
     Ma = arm.inertia_diag[:, None]
     inertial = Ma * etad - pw.ad_transpose(eta, Ma * eta)
     external = pw.vstack(jnp.zeros_like(gravity), gravity + drag)
-    return pw.vector_factor(_weights(arm)) * (external - inertial)
+    return pw.vector_factor(point_weights(arm)) * (external - inertial)
 
 
 def _piece_wrenches(local, frames, W):
@@ -115,7 +114,7 @@ def _piece_inertias(arm: Arm, local):
     Ma = arm.inertia_diag
     i1, i2, m1, m2 = Ma[0], Ma[1], Ma[3], Ma[4]
     di, dm = i1 - i2, m1 - m2
-    w = _weights(arm)
+    w = point_weights(arm)
     eye = pw.eye3(R.dtype)
     total = lambda a: (pw.matrix_factor(w) * a).sum(-1, keepdims=True)  # noqa: E731
     totalv = lambda a: (pw.vector_factor(w) * a).sum(-1, keepdims=True)  # noqa: E731
@@ -332,28 +331,3 @@ def inverse_dynamics(arm: Arm, q, qd, qdd) -> jax.Array:
     """
     pieces = piece_terms(arm, q, qd)
     return forces_for(pieces, check_strain(arm, qdd, "qdd"))
-
-
-def potential_energy(arm: Arm, q) -> jax.Array:
-    """Elastic + gravity/buoyancy + tip-load potential energy (J)."""
-    q = check_strain(arm, q)
-    local = local_kinematics(arm, q)
-    frames = chain(local)
-    dq = q - rest_strain(arm)
-    elastic = 0.5 * jnp.sum(arm.stiffness * dq * dq)
-    # Gauss-point positions in the base frame, (N, 3, K).
-    p = frames.pG + pw.matvec(frames.RG, local.p[..., :-1])
-    gravity = -arm.net_weight_density * jnp.sum(_weights(arm) * pw.dot(p, arm.gravity_base[:, None]))
-    tip = -arm.tip_force @ frames.tip[1][:, 0]
-    return elastic + gravity + tip
-
-
-def kinetic_energy(arm: Arm, q, qd) -> jax.Array:
-    """``T = 1/2 qd^T M(q) qd`` (J)."""
-    qd = check_strain(arm, qd, "qd")
-    return 0.5 * qd @ mass_matrix(arm, q) @ qd
-
-
-def energy(arm: Arm, q, qd) -> jax.Array:
-    """Total energy ``T + V_elastic + V_g + V_tip`` (J); ``dE/dt = qd^T (u - Y qd - D qd)``."""
-    return kinetic_energy(arm, q, qd) + potential_energy(arm, q)

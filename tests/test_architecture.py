@@ -16,7 +16,7 @@ LAYERS = {
     "soro_spt.arm": 1, "soro_spt.partition": 1,
     "soro_spt.kinematics": 2,
     "soro_spt.dynamics": 3, "soro_spt.articulated": 3, "soro_spt.terms": 3.5,
-    "soro_spt.reference": 3.5, "soro_spt.statics": 3.5,
+    "soro_spt.reference": 3.5, "soro_spt.statics": 3.5, "soro_spt.energies": 3.5,
     "soro_spt.control": 4,
     "soro_spt.simulate": 5,
     "soro_spt.measures": 6,
