@@ -248,6 +248,32 @@ def piece_terms(arm: Arm, q, qd) -> PieceTerms:
     return PieceTerms(Is, ZC, D, _distal_blocks(local, frames), wrench, force, _tip_wrench(arm, frames))
 
 
+def _per_piece_vector(pieces: PieceTerms, x, name: str) -> jax.Array:
+    """``x`` as a (6N,) array for the arm of ``pieces``; a ``ValueError`` naming ``name`` otherwise."""
+    x, n = jnp.asarray(x), pieces.force.shape[0]
+    if x.shape != (n * 6,):
+        raise ValueError(f"{name} must have shape ({n * 6},) = 6 x num_pieces, got shape {x.shape}")
+    return x
+
+
+def _inertias(pieces: PieceTerms):
+    return pieces.inertia, pieces.coupling, pieces.own, pieces.distal
+
+
+def forces_for(pieces: PieceTerms, qdd) -> jax.Array:
+    """``u = M qdd - s`` (6N,) from :class:`PieceTerms` (two sums over the pieces, no solve)."""
+    qdd = _per_piece_vector(pieces, qdd, "qdd")
+    lhs = articulated.generalised_inertial_forces(*_inertias(pieces), pieces.wrench,
+                                                  qdd.reshape(pieces.force.shape), pieces.tip_wrench)
+    return (lhs - pieces.force).reshape(-1)
+
+
+def bias_forces(pieces: PieceTerms) -> jax.Array:
+    """``s`` (6N,), all non-control generalised forces, from :class:`PieceTerms`: the
+    inverse dynamics at zero acceleration, negated."""
+    return -forces_for(pieces, jnp.zeros(pieces.force.size, pieces.force.dtype))
+
+
 def accelerations_of(pieces: PieceTerms, u=None) -> jax.Array:
     """``qdd = M^{-1} (s + u)`` (6N,) from :class:`PieceTerms` (articulated-body recursion).
 
@@ -259,48 +285,26 @@ def accelerations_of(pieces: PieceTerms, u=None) -> jax.Array:
     the sums and the per-piece terms are differentiated (implicit differentiation of
     ``M qdd = s + u``; ``M`` is symmetric).
     """
-    force = pieces.force
-    n = force.shape[0]
-    if u is not None:
-        u = jnp.asarray(u)
-        if u.shape != (n * 6,):
-            raise ValueError(f"u must have shape ({n * 6},) = 6 x num_pieces, got shape {u.shape}")
-    inertias = (pieces.inertia, pieces.coupling, pieces.own, pieces.distal)
+    shape = pieces.force.shape
     no_wrench, no_tip = jnp.zeros_like(pieces.wrench), jnp.zeros_like(pieces.tip_wrench)
 
     def mass_times(v):
-        return articulated.generalised_inertial_forces(*inertias, no_wrench, v.reshape(n, 6, 1),
-                                                       no_tip).reshape(-1)
+        return articulated.generalised_inertial_forces(*_inertias(pieces), no_wrench,
+                                                       v.reshape(shape), no_tip).reshape(-1)
 
     def mass_solve(_, b):
-        return articulated.accelerations(*inertias, no_wrench, b.reshape(n, 6, 1),
+        return articulated.accelerations(*_inertias(pieces), no_wrench, b.reshape(shape),
                                          no_tip).reshape(-1)
 
-    # s = f - (the points' and tip's wrenches projected on the earlier pieces' strains)
-    at_rest = articulated.generalised_inertial_forces(*inertias, pieces.wrench, jnp.zeros_like(force),
-                                                      pieces.tip_wrench)
-    b = (force - at_rest).reshape(-1)
+    b = bias_forces(pieces)
     if u is not None:
-        b = b + u
+        b = b + _per_piece_vector(pieces, u, "u")
     return jax.lax.custom_linear_solve(mass_times, b, mass_solve, symmetric=True)
 
 
 def mass_from_pieces(pieces: PieceTerms) -> jax.Array:
     """``M(q)`` (6N, 6N) assembled from :class:`PieceTerms` (no second kinematics pass)."""
-    return _assemble_mass(pieces.inertia[..., None], pieces.coupling[..., None],
-                          pieces.own[..., None], pieces.distal)
-
-
-def forces_for(pieces: PieceTerms, qdd) -> jax.Array:
-    """``u = M qdd - s`` (6N,) from :class:`PieceTerms` (two sums over the pieces, no solve)."""
-    qdd = jnp.asarray(qdd)
-    if qdd.shape != (pieces.force.shape[0] * 6,):
-        raise ValueError(f"qdd must have shape ({pieces.force.shape[0] * 6},) = 6 x num_pieces, "
-                         f"got shape {qdd.shape}")
-    lhs = articulated.generalised_inertial_forces(
-        pieces.inertia, pieces.coupling, pieces.own, pieces.distal, pieces.wrench,
-        qdd.reshape(pieces.force.shape), pieces.tip_wrench)
-    return (lhs - pieces.force).reshape(-1)
+    return _assemble_mass(*(a[..., None] for a in _inertias(pieces)[:3]), pieces.distal)
 
 
 def forward_dynamics(arm: Arm, q, qd, u=None) -> jax.Array:

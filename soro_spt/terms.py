@@ -18,7 +18,8 @@ import jax
 import jax.numpy as jnp
 
 from .arm import Arm, rest_strain
-from .dynamics import accelerations_of, forces_for, mass_from_pieces, noncontrol_forces, piece_terms
+from .dynamics import (accelerations_of, bias_forces, forces_for, mass_from_pieces,
+                       noncontrol_forces, piece_terms)
 
 __all__ = ["ModelTerms"]
 
@@ -50,8 +51,8 @@ class ModelTerms:
 
     @property
     def s(self) -> jax.Array:
-        """``s = -(M 0 - s)``: the inverse dynamics at zero acceleration, negated."""
-        return self._get("s", lambda: -forces_for(self.pieces(), jnp.zeros_like(self.q)))
+        """``s`` from the per-piece terms (:func:`~soro_spt.dynamics.bias_forces`)."""
+        return self._get("s", lambda: bias_forces(self.pieces()))
 
     def mass_matrix(self) -> jax.Array:
         """``M(q)``, assembled from the per-piece terms."""

@@ -54,8 +54,8 @@ def block_row_field(partition, fast: bool):
         (q_a, qd_a), (q_b, qd_b) = y, args["frozen"]
         pair = (lambda a, b: merge(partition, a, b)) if fast else (lambda a, b: merge(partition, b, a))
         plant = ModelTerms(args["arm"], pair(q_a, q_b), pair(qd_a, qd_b))
-        M, s = plant.mass_and_forces()
         u = split(partition, force(plant, args))[side]
+        M, s = plant.mass_and_forces()
         b = blocks(partition, M)
         H, H_other = (b.H_f, b.H_fs) if fast else (b.H_s, b.H_sf)
         return qd_a, solve_mass(H, split(partition, s)[side] + u - H_other @ args["coupling"])
