@@ -98,10 +98,11 @@ def _computed_torque_recursion(arm, q, qd):
     """A computed-torque plant evaluation: the law ``u = M a - s`` by the inverse dynamics
     and the plant's response by the forward recursion, one set of per-piece terms (as
     ``ModelTerms`` does in the closed loop); no ``M``, no LAPACK."""
-    from soro_spt import dynamics
+    from soro_spt.dynamics import piece_terms
+    from soro_spt.forward_inverse import accelerations_of, forces_for
 
-    pieces = dynamics.piece_terms(arm, q, qd)
-    return dynamics.accelerations_of(pieces, dynamics.forces_for(pieces, _target(arm, q, qd)))
+    pieces = piece_terms(arm, q, qd)
+    return accelerations_of(pieces, forces_for(pieces, _target(arm, q, qd)))
 
 
 def _computed_torque_matrix(arm, q, qd):

@@ -127,7 +127,7 @@ def figure(res, path):
 
     from soro_spt import plotting
 
-    plt = plotting._plt()
+    plt = plotting.pyplot()
     fast = [k for k in ("kp", "kd") if k in res.gains]
     panels = 1 + bool(fast) + ("tau" in res.gains)
     fig, axes = plt.subplots(1, panels, figsize=(4.4 * panels, 3.8), layout="constrained",
@@ -159,7 +159,7 @@ def figure(res, path):
         ax.set_xlabel("Adam iteration")
         ax.grid(alpha=0.3, which="both")
         ax.set_xticks(it)
-    return plotting._save(fig, path)
+    return plotting.save_figure(fig, path)
 
 
 def main(argv=None):

@@ -5,8 +5,8 @@ from .arm import dcm_arm as dcm_arm
 from .arm import paper_arm as paper_arm
 from .arm import rest_strain as rest_strain
 from .energies import energy as energy
-from .dynamics import forward_dynamics as forward_dynamics
-from .dynamics import inverse_dynamics as inverse_dynamics
+from .forward_inverse import forward_dynamics as forward_dynamics
+from .forward_inverse import inverse_dynamics as inverse_dynamics
 from .energies import kinetic_energy as kinetic_energy
 from .dynamics import mass_and_forces as mass_and_forces
 from .dynamics import mass_matrix as mass_matrix

@@ -18,8 +18,8 @@ import jax
 import jax.numpy as jnp
 
 from .arm import Arm, rest_strain
-from .dynamics import (accelerations_of, bias_forces, forces_for, mass_from_pieces,
-                       noncontrol_forces, piece_terms)
+from .dynamics import mass_from_pieces, noncontrol_forces, piece_terms
+from .forward_inverse import accelerations_of, bias_forces, forces_for
 
 __all__ = ["ModelTerms"]
 
@@ -51,7 +51,7 @@ class ModelTerms:
 
     @property
     def s(self) -> jax.Array:
-        """``s`` from the per-piece terms (:func:`~soro_spt.dynamics.bias_forces`)."""
+        """``s`` from the per-piece terms (:func:`~soro_spt.forward_inverse.bias_forces`)."""
         return self._get("s", lambda: bias_forces(self.pieces()))
 
     def mass_matrix(self) -> jax.Array:

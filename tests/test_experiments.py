@@ -9,7 +9,7 @@ import math
 
 import pytest
 
-from experiments import compare_pd, five_axis, sweep_gains, two_axis
+from experiments import compare_pd, five_axis, sweep_gains, tune_gains, two_axis
 
 ROW_KEYS = {"controller", "plant", "hold", "status", "settling_time", "final_error",
             "peak_torque"}
@@ -22,6 +22,22 @@ def test_help(module, capsys):
     assert exc.value.code == 0
     out = capsys.readouterr().out
     assert "--quick" in out and "--json" in out and "--out" in out
+
+
+def test_tune_figure_is_written(tmp_path):
+    """The tuning figure from a tuning history (no closed loop run): a PNG with the cost,
+    the fast gains and tau, written where asked."""
+    import numpy as np
+
+    from soro_spt.tune import TuneResult
+
+    res = TuneResult(costs=np.array([3.0, 2.0, 1.5]),
+                     gains={"kp": np.array([5.0, 6.0, 7.0]), "kd": np.array([0.5, 0.6, 0.7]),
+                            "tau": np.array([1.0, 0.9, 0.8])},
+                     grads={}, final_gains={}, wall_time=0.0, compile_time=0.0)
+    path = tune_gains.figure(res, str(tmp_path / "sub" / "tune_gains.png"))
+    with open(path, "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.slow

@@ -1,0 +1,15 @@
+"""Figures of closed-loop runs (matplotlib; imported only by experiments, never by numerics).
+
+Every function writes one PNG and returns its path.
+"""
+
+from .common import (CURVATURE_RATE_UNIT, CURVATURE_UNIT, ERROR_LABEL, FAILED_COLOR,
+                     STRAIN_LABELS, STRETCH_RATE_UNIT, STRETCH_UNIT, figure, pyplot, save_figure)
+from .comparisons import gain_heatmaps, wall_time_bars
+from .histories import error_histories, lyapunov_histories, strain_histories
+from .shapes import backbone_snapshots
+
+__all__ = ["CURVATURE_RATE_UNIT", "CURVATURE_UNIT", "ERROR_LABEL", "FAILED_COLOR", "STRAIN_LABELS",
+           "STRETCH_RATE_UNIT", "STRETCH_UNIT", "backbone_snapshots", "error_histories",
+           "figure", "gain_heatmaps", "lyapunov_histories", "pyplot", "save_figure",
+           "strain_histories", "wall_time_bars"]
