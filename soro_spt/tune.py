@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-__all__ = ["DEFAULT_COST_WEIGHTS", "TuneResult", "log_value_and_grad", "tune"]
+__all__ = ["DEFAULT_COST_WEIGHTS", "TuneResult", "log_cost", "log_value_and_grad", "tune"]
 
 #: Weights of the closed-loop cost ``J = int e^T Q e + e_dot^T R e_dot + r u^T u dt``
 #: used by the sweep and tuning experiments (one definition, so their costs compare).
@@ -39,13 +39,18 @@ def _check_gains(gains: Mapping) -> dict:
     return out
 
 
-def log_value_and_grad(cost_fn: Callable[[dict], jax.Array]):
-    """``theta -> (J(exp theta), dJ/dtheta)``; ``dJ/dgains = dJ/dtheta / gains``."""
+def log_cost(cost_fn: Callable[[dict], jax.Array]):
+    """``theta -> J(exp theta)``: the cost in log-gains (gains stay positive)."""
 
     def loss(theta):
         return cost_fn(jax.tree_util.tree_map(jnp.exp, theta))
 
-    return jax.value_and_grad(loss)
+    return loss
+
+
+def log_value_and_grad(cost_fn: Callable[[dict], jax.Array]):
+    """``theta -> (J(exp theta), dJ/dtheta)``; ``dJ/dgains = dJ/dtheta / gains``."""
+    return jax.value_and_grad(log_cost(cost_fn))
 
 
 class TuneResult(eqx.Module):
@@ -112,8 +117,8 @@ def tune(
             grads.append({k: np.asarray(v) for k, v in grad.items()})
             if i == 0:
                 compile_time = time.perf_counter() - ti
-        else:  # cost at the last iterate (no update)
-            J = float(jax.jit(lambda th: vg(th)[0])(theta))
+        else:  # cost at the last iterate: the forward run only, no reverse pass traced
+            J = float(jax.jit(log_cost(cost_fn))(theta))
         gains = {k: np.asarray(jnp.exp(v)) for k, v in theta.items()}
         costs.append(J)
         history.append(gains)
