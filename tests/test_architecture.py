@@ -101,11 +101,48 @@ def test_no_module_imports_upward_and_no_private_names_cross_modules():
     assert not private, "private names imported across modules:\n" + "\n".join(private)
 
 
+def _module_aliases(module, path, is_pkg):
+    """Names a file binds to project modules (``from soro_spt import plotting``,
+    ``import soro_spt.tune as t``), with the module each stands for."""
+    tree = ast.parse(path.read_text())
+    package = module if is_pkg else module.rsplit(".", 1)[0]
+    names = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                target = ".".join(base[:len(base) - (node.level - 1)] + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            for alias in node.names:
+                if f"{target}.{alias.name}" in ALL_MODULES:
+                    names[alias.asname or alias.name] = f"{target}.{alias.name}"
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name in ALL_MODULES and alias.asname:
+                    names[alias.asname] = alias.name
+    return tree, names
+
+
+def test_no_private_attribute_of_another_module_is_used():
+    """``plotting._plt()`` is the same coupling as ``from soro_spt.plotting import _plt``."""
+    private = []
+    for module, path, is_pkg in _modules():
+        tree, names = _module_aliases(module, path, is_pkg)
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                    and node.value.id in names and node.attr.startswith("_")
+                    and not node.attr.startswith("__")):
+                private.append(f"{path.relative_to(ROOT)}:{node.lineno} uses "
+                               f"{names[node.value.id]}.{node.attr}")
+    assert not private, "private names of other modules used:\n" + "\n".join(private)
+
+
 #: Known to be over the limit (none today; name a module here only with the reason).
 OVER_LIMIT: set[str] = set()
 
 
 def test_library_modules_stay_small():
     big = {str(p.relative_to(ROOT)): n for p in (ROOT / "soro_spt").rglob("*.py")
-           if (n := len(p.read_text().splitlines())) > 350}
+           if (n := len(p.read_text().splitlines())) > 310}
     assert not set(big) - OVER_LIMIT, f"modules over ~300 lines (split them by concept): {big}"
