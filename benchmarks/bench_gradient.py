@@ -3,12 +3,14 @@
     python -m benchmarks.bench_gradient                 # SPT, 6 pieces, 10 s, 3 gains
     python -m benchmarks.bench_gradient --quick         # 3 pieces, 2 s
     python -m benchmarks.bench_gradient --controller pd # PD's 2 gains (stiff: slow)
+    python -m benchmarks.bench_gradient --mode forward  # the gradient by forward mode
 
 Compiles (AOT, timed apart) and runs two programs on the same closed loop: the
 forward cost J(gains) (one simulation and the cost integral) and its value and
-gradient with respect to the log gains (reverse mode through the simulation:
-diffrax's checkpointed adjoint inside each period, one stored state per slow
-period), as ``soro_spt.tune`` uses it. Reports the run times (median of --repeat
+gradient with respect to the log gains, as ``soro_spt.tune`` computes it: reverse
+mode through the simulation (diffrax's checkpointed adjoint inside each period, one
+stored state per slow period) or, with --mode forward, forward mode (``jax.jacfwd``,
+one tangent per gain). Reports the run times (median of --repeat
 interleaved runs), the ratio gradient / forward and both compile times. Set point,
 arm, gains and rates of experiment 1 (experiments.paper.EXPERIMENT_1); cost
 weights soro_spt.tune.DEFAULT_COST_WEIGHTS. A benchmark, not a test.
@@ -38,6 +40,10 @@ def _parse(argv):
     ap.add_argument("--rtol", type=cli.positive, default=1e-6)
     ap.add_argument("--atol", type=cli.positive, default=1e-8)
     ap.add_argument("--repeat", type=cli.positive_int, default=3, help="runs of each program")
+    ap.add_argument("--mode", choices=["reverse", "forward"], default="reverse",
+                    help="reverse mode (jax.value_and_grad) or forward mode (jax.jacfwd, one "
+                         "tangent per gain; the closed loop simulated with "
+                         "differentiation='forward')")
     a = ap.parse_args(argv)
     a.pieces = a.pieces or (3 if a.quick else 6)
     a.fast = a.fast or (2 if a.quick else 4)
@@ -73,15 +79,16 @@ def _main(argv=None):
         ctrl = controllers.make(a.controller, config, partition, **gains)
         sol = soro_spt.simulate(arm, ctrl, ref, t1=a.t1, h_fast=config["h_fast"],
                                 slow_every=config["slow_every"], rtol=a.rtol, atol=a.atol,
-                                max_steps=a.max_steps, throw=False)
+                                max_steps=a.max_steps, throw=False, differentiation=a.mode)
         return measures.cost(sol, ref, **DEFAULT_COST_WEIGHTS)
 
     theta = {k: jnp.log(jnp.asarray(g0[k], float)) for k in names}
     forward = lambda th, arm, ref: cost({k: jnp.exp(v) for k, v in th.items()}, arm, ref)  # noqa: E731
-    gradient = lambda th, arm, ref: log_value_and_grad(lambda g: cost(g, arm, ref))(th)  # noqa: E731
+    gradient = lambda th, arm, ref: log_value_and_grad(lambda g: cost(g, arm, ref), a.mode)(th)  # noqa: E731
     programs, compile_times = {}, {}
     for name, fn in (("forward", forward), ("gradient", gradient)):
-        with cli.compiling(f"{name} ({a.controller}, {a.pieces} pieces, {a.t1:g} s)"):
+        label = name if name == "forward" else f"gradient, {a.mode} mode"
+        with cli.compiling(f"{label} ({a.controller}, {a.pieces} pieces, {a.t1:g} s)"):
             t0 = time.perf_counter()
             programs[name] = eqx.filter_jit(fn).lower(theta, arm, ref).compile()
             compile_times[name] = time.perf_counter() - t0
@@ -101,7 +108,7 @@ def _main(argv=None):
                            ("min_run_time", "run (s, min)"), ("compile_time", "compile (s)")]))
     print(f"J = {cli.fmt(out['forward'])} (gradient program: {cli.fmt(J)}); dJ/dlog(gain): "
           + ", ".join(f"{k} {cli.fmt(v)}" for k, v in grad.items()))
-    print(f"gradient / forward = {cli.fmt(ratio)} (target <= 5), {a.repeat} interleaved runs; "
+    print(f"gradient ({a.mode} mode) / forward = {cli.fmt(ratio)} (target <= 5), {a.repeat} interleaved runs; "
           f"compile forward {cli.fmt(compile_times['forward'])} s, gradient "
           f"{cli.fmt(compile_times['gradient'])} s")
     cmd = records.command_line("benchmarks.bench_gradient", argv)
@@ -109,7 +116,7 @@ def _main(argv=None):
         a.json, experiment="bench_gradient", command=cmd, rows=rows,
         config=dict(controller=a.controller, pieces=a.pieces, fast=a.fast, t1=a.t1,
                     gains={k: g0[k] for k in names}, max_steps=a.max_steps, rtol=a.rtol,
-                    atol=a.atol, repeat=a.repeat, cost_weights=DEFAULT_COST_WEIGHTS,
+                    atol=a.atol, repeat=a.repeat, cost_weights=DEFAULT_COST_WEIGHTS, mode=a.mode,
                     h_fast=config["h_fast"], slow_every=config["slow_every"]),
         ratio=ratio, cost=out["forward"], gradient={k: v for k, v in grad.items()},
         run_times=times)

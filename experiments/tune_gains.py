@@ -1,4 +1,4 @@
-"""Gradient-based tuning of the SPT gains (Adam on log gains, reverse mode through the closed loop).
+"""Gradient-based tuning of the SPT gains (Adam on log gains, gradients through the closed loop).
 
     python -m experiments.tune_gains --quick
     python -m experiments.tune_gains --steps 40 --json out/tune_gains/tune.json
@@ -10,7 +10,9 @@ Thm 3, tau = 1 s) and minimises J = int e^T Q e + e_dot^T R e_dot + r u^T u dt
 scale tau. Rows (--json): the paper's gains, the tuned gains and, with
 --sweep-json (from experiments.sweep_gains), the sweep's best SPT grid point, each
 with cost, settling time (2 % band, >= 2 s dwell), final error and status; the
-iterations separately. Figure: --out/tune_gains.png. See docs/tuning.md.
+iterations separately. Figure: --out/tune_gains.png. The gradient is forward mode
+(one tangent per tuned gain, --mode forward, the default: it compiles in well under
+half the time of reverse mode, --mode reverse). See docs/tuning.md.
 """
 
 from __future__ import annotations
@@ -60,6 +62,9 @@ def _parse(argv=None):
     ap.add_argument("--max-steps", type=cli.positive_int, default=16,
                     help="integrator steps per fast period (also the size of the "
                          "reverse-mode checkpointing: small keeps gradients cheap)")
+    ap.add_argument("--mode", choices=["forward", "reverse"], default="forward",
+                    help="how the gradient is computed: forward mode, one tangent per "
+                         "tuned gain (default), or reverse mode")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--sweep-json", default=None, metavar="PATH",
                     help="experiments.sweep_gains JSON to compare with its best SPT grid point")
@@ -93,7 +98,7 @@ def best_grid_point(path):
 def closed_loop(a):
     """``gains -> Solution`` of experiment 1 under the multi-rate SPT law, and the
     reference. ``a``: ``pieces``, ``fast``, ``t1``, ``h_fast``, ``slow_every``, ``rtol``,
-    ``atol``, ``max_steps`` (and optionally ``strain``)."""
+    ``atol``, ``max_steps`` (and optionally ``strain`` and ``mode``, the differentiation)."""
     import soro_spt
 
     cfg = dict(CONFIG, pieces=a.pieces, fast=a.fast,
@@ -106,7 +111,8 @@ def closed_loop(a):
                                    soro_spt.SlowBackstepping(tau=g["tau"]))
         return soro_spt.simulate(arm, c, reference, t1=a.t1, h_fast=a.h_fast,
                                  slow_every=a.slow_every, rtol=a.rtol, atol=a.atol,
-                                 max_steps=a.max_steps, throw=False)
+                                 max_steps=a.max_steps, throw=False,
+                                 differentiation=getattr(a, "mode", "reverse"))
 
     return run, reference
 
@@ -192,8 +198,8 @@ def _main(argv):
 
     t0 = time.perf_counter()
     first = contextlib.ExitStack()  # the compiling line, closed by the first iteration
-    first.enter_context(cli.compiling("the cost gradient (reverse mode through the closed "
-                                      "loop; the first iteration)"))
+    first.enter_context(cli.compiling(f"the cost gradient ({a.mode} mode through the closed "
+                                      f"loop; the first iteration)"))
     bars = []  # the bar starts after the compiling line has ended (no mixed lines)
 
     def log(i, J, g):
@@ -205,7 +211,7 @@ def _main(argv):
         bars[0].set_postfix_str(f"J = {cli.fmt(J)}")
 
     try:
-        res = tune(cost, init, steps=a.steps, learning_rate=a.lr, callback=log)
+        res = tune(cost, init, steps=a.steps, learning_rate=a.lr, callback=log, mode=a.mode)
     finally:
         first.close()
         for bar in bars:
@@ -253,6 +259,7 @@ def _main(argv):
     config = dict(arm="paper", pieces=a.pieces, fast=a.fast, strain=list(a.strain), t1=a.t1,
                   h_fast=a.h_fast, slow_every=a.slow_every, rtol=a.rtol, atol=a.atol,
                   max_steps=a.max_steps, steps=a.steps, learning_rate=a.lr, tuned=a.tune,
+                  mode=a.mode,
                   cost_weights=DEFAULT_COST_WEIGHTS, sweep_json=a.sweep_json,
                   settling=dict(band=records.SETTLING_BAND,
                                 min_dwell=records.SETTLING_MIN_DWELL))

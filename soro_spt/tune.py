@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-__all__ = ["DEFAULT_COST_WEIGHTS", "TuneResult", "log_cost", "log_value_and_grad", "tune"]
+__all__ = ["DEFAULT_COST_WEIGHTS", "MODES", "TuneResult", "log_cost", "log_value_and_grad", "tune"]
 
 #: Weights of the closed-loop cost ``J = int e^T Q e + e_dot^T R e_dot + r u^T u dt``
 #: used by the sweep and tuning experiments (one definition, so their costs compare).
@@ -48,9 +48,29 @@ def log_cost(cost_fn: Callable[[dict], jax.Array]):
     return loss
 
 
-def log_value_and_grad(cost_fn: Callable[[dict], jax.Array]):
-    """``theta -> (J(exp theta), dJ/dtheta)``; ``dJ/dgains = dJ/dtheta / gains``."""
-    return jax.value_and_grad(log_cost(cost_fn))
+#: How :func:`tune` differentiates: ``"reverse"`` (``jax.value_and_grad``) or ``"forward"``
+#: (``jax.jacfwd``, one tangent per gain; the closed loop must then be simulated with
+#: ``differentiation="forward"``).
+MODES = ("reverse", "forward")
+
+
+def log_value_and_grad(cost_fn: Callable[[dict], jax.Array], mode: str = "reverse"):
+    """``theta -> (J(exp theta), dJ/dtheta)``; ``dJ/dgains = dJ/dtheta / gains``.
+
+    ``mode="forward"`` computes the same gradient by forward mode (``jax.jacfwd``: the
+    cost once, one tangent per gain), so no reverse pass is traced or compiled."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be 'reverse' or 'forward', got {mode!r}")
+    loss = log_cost(cost_fn)
+    if mode == "reverse":
+        return jax.value_and_grad(loss)
+
+    def value_and_grad(theta):
+        J = lambda th: (loss(th),) * 2  # noqa: E731  (value and, as aux, the same value)
+        grad, value = jax.jacfwd(J, has_aux=True)(theta)
+        return value, grad
+
+    return value_and_grad
 
 
 class TuneResult(eqx.Module):
@@ -76,6 +96,7 @@ def tune(
     learning_rate: float = 0.05,
     optimizer: optax.GradientTransformation | None = None,
     callback: Callable[[int, float, dict], None] | None = None,
+    mode: str = "reverse",
 ) -> TuneResult:
     r"""Minimise ``cost_fn(gains)`` over positive gains from ``initial_gains``.
 
@@ -87,6 +108,10 @@ def tune(
       (0.05 = about 5 % relative change per step); ``optimizer``: any optax
       transformation instead of Adam.
     - ``callback(i, J, gains)``: called after each evaluation (e.g. to print).
+    - ``mode``: ``"reverse"`` (default) or ``"forward"`` differentiation
+      (:func:`log_value_and_grad`). Forward mode needs a ``cost_fn`` whose closed loop is
+      simulated with ``soro_spt.simulate(..., differentiation="forward")``; for a few
+      gains it compiles in well under half the time of reverse mode (docs/tuning.md).
 
     **Returns:** :class:`TuneResult`.
     """
@@ -94,7 +119,7 @@ def tune(
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
     gains0 = _check_gains(initial_gains)
     opt = optax.adam(learning_rate) if optimizer is None else optimizer
-    vg = log_value_and_grad(cost_fn)
+    vg = log_value_and_grad(cost_fn, mode)
 
     @eqx.filter_jit
     @eqx.debug.assert_max_traces(max_traces=1)
@@ -112,7 +137,16 @@ def tune(
     for i in range(int(steps) + 1):
         if i < steps:
             ti = time.perf_counter()
-            new_theta, new_state, J, grad = step(theta, state)
+            try:
+                new_theta, new_state, J, grad = step(theta, state)
+            except TypeError as err:
+                if mode == "forward" and "forward-mode" in str(err):
+                    raise TypeError(
+                        "mode='forward' needs a cost_fn whose closed loop is simulated with "
+                        "soro_spt.simulate(..., differentiation='forward') (a solve with "
+                        f"diffrax's default, reverse-mode adjoint cannot be forward-"
+                        f"differentiated): {err}") from None
+                raise
             J = float(J)
             grads.append({k: np.asarray(v) for k, v in grad.items()})
             if i == 0:

@@ -41,7 +41,7 @@ def _member_function():
     return run
 
 
-def _closed_loop():
+def _closed_loop(differentiation="reverse"):
     """``gains -> Solution`` (fast Kp, Kd and the slow time scale tau) and the reference."""
     arm, partition, ref = _setup()
 
@@ -49,7 +49,8 @@ def _closed_loop():
         g = {**PAPER_GAINS, **g}
         c = SPTController(partition, FastBackstepping(g["kp"], g["kd"]),
                           SlowBackstepping(tau=g["tau"]))
-        return soro_spt.simulate(arm, c, ref, throw=False, **RUN)
+        return soro_spt.simulate(arm, c, ref, throw=False, differentiation=differentiation,
+                                 **RUN)
 
     return run, ref
 
@@ -73,15 +74,16 @@ def test_spt_sweep_equals_single_runs():
     assert not np.allclose(res["cost"][0], res["cost"][2])
 
 
+@pytest.mark.parametrize("mode", ["reverse", "forward"])
 @pytest.mark.slow
-def test_cost_gradient_matches_central_differences_and_tuning_lowers_it():
-    run, ref = _closed_loop()
+def test_cost_gradient_matches_central_differences_and_tuning_lowers_it(mode):
+    run, ref = _closed_loop(differentiation=mode)
 
     def cost(g):
         return measures.cost(run(g), ref, **DEFAULT_COST_WEIGHTS)
 
-    # One reverse-mode compilation serves both checks: tune() records dJ/dgains.
-    res = tune(cost, PAPER_GAINS, steps=3, learning_rate=0.1)
+    # One compilation of the gradient serves both checks: tune() records dJ/dgains.
+    res = tune(cost, PAPER_GAINS, steps=3, learning_rate=0.1, mode=mode)
     gains = {k: jnp.asarray(v) for k, v in PAPER_GAINS.items()}
     f = jax.jit(cost)
     assert res.costs[0] == pytest.approx(float(f(gains)), rel=1e-12)

@@ -272,6 +272,8 @@ def test_bad_inputs():
         simulate_spt(ARM, ctrl, REF, plant="exact", **kw)
     with pytest.raises(ValueError, match="hold must be 'acceleration' or 'torque'"):
         simulate_spt(ARM, ctrl, REF, hold="none", **kw)
+    with pytest.raises(ValueError, match="differentiation must be 'reverse'.*got 'backward'"):
+        simulate_spt(ARM, ctrl, REF, differentiation="backward", **kw)
     with pytest.raises(ValueError, match="h_fast must be a positive finite number"):
         simulate_spt(ARM, ctrl, REF, t1=1.0, h_fast=-0.01)
     with pytest.raises(ValueError, match="max_steps must be a positive integer"):

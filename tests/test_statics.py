@@ -108,6 +108,7 @@ def test_failure_reports_residual_and_what_was_tried():
 def test_gradients_match_central_differences():
     base = _arm(force=10.0)
 
+    @jax.jit  # one compilation for the four difference quotients
     def tip(young, fy):
         arm = eqx.tree_at(lambda a: (a.young, a.tip_force), base, (young, jnp.array([0.0, fy, 0.0])))
         return ss.tip_pose(arm, ss.equilibrium(arm))[:2, 3]

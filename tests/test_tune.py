@@ -11,7 +11,7 @@ from soro_spt.tune import log_value_and_grad, tune
 R = 0.25  # control weight: LQR gains kp = 1/sqrt(R) = 2, kd = sqrt(2 kp) = 2
 
 
-def lqr_cost(g, horizon=20.0):
+def lqr_cost(g, horizon=20.0, adjoint=None):
     """J = int_0^T x^2 + R u^2 for x'' = u, u = -kp x - kd x', x(0) = 1."""
 
     def f(t, y, args):
@@ -21,13 +21,18 @@ def lqr_cost(g, horizon=20.0):
 
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(f), diffrax.Dopri5(), 0.0, horizon, 0.01, jnp.array([1.0, 0.0, 0.0]),
-        stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-12), max_steps=20000)
+        stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-12), max_steps=20000,
+        adjoint=adjoint or diffrax.RecursiveCheckpointAdjoint())
     return sol.ys[-1, 2]
 
 
-def test_log_gradient_matches_finite_differences():
+@pytest.mark.parametrize("mode", ["reverse", "forward"])
+def test_log_gradient_matches_finite_differences(mode):
     gains = {"kp": jnp.array(5.0), "kd": jnp.array(0.5)}
-    J, g = log_value_and_grad(lqr_cost)(jax.tree_util.tree_map(jnp.log, gains))
+    cost = (lqr_cost if mode == "reverse" else
+            lambda g: lqr_cost(g, adjoint=diffrax.ForwardMode()))  # noqa: E731
+    J, g = log_value_and_grad(cost, mode)(jax.tree_util.tree_map(jnp.log, gains))
+    assert float(J) == pytest.approx(float(lqr_cost(gains)), rel=1e-12)
     h = 1e-5  # relative step in log space; central differences, error O(h^2) ~ 1e-10
     for k in gains:
         up = dict(gains, **{k: gains[k] * np.exp(h)})
@@ -50,3 +55,8 @@ def test_bad_gains_are_refused():
         tune(lqr_cost, {"kp": 1.0, "kd": -1.0}, steps=1)
     with pytest.raises(ValueError, match="steps must be a positive integer"):
         tune(lqr_cost, {"kp": 1.0}, steps=0)
+    with pytest.raises(ValueError, match="mode must be 'reverse' or 'forward', got 'adjoint'"):
+        tune(lqr_cost, {"kp": 1.0}, steps=1, mode="adjoint")
+    # Forward mode through a solve that can only be reverse-differentiated: the remedy named.
+    with pytest.raises(TypeError, match=r"differentiation='forward'"):
+        tune(lqr_cost, {"kp": 1.0, "kd": 1.0}, steps=1, mode="forward")

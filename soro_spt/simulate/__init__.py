@@ -25,8 +25,9 @@ its fast layer; the plant is advanced over each fast period with a diffrax solve
 
 All of it is ``jit``-able, ``eqx.filter_vmap``-able over batched controllers, arms,
 noise keys (topology and time grid are static) and differentiable in every leaf
-(diffrax's checkpointed adjoint inside a period, ``jax.checkpoint`` around each slow
-period).
+(reverse mode: diffrax's checkpointed adjoint inside a period, ``jax.checkpoint``
+around each slow period; ``differentiation="forward"``: diffrax's forward mode, for
+``jax.jvp`` and ``jax.jacfwd``).
 
 **Failures.** Every period is solved with ``throw=False``; the first failure is
 recorded in :attr:`Solution.status` with its time and the last finite state, and the
@@ -38,7 +39,6 @@ under a transformation.
 
 from __future__ import annotations
 
-import diffrax
 import equinox as eqx
 import jax
 
@@ -81,7 +81,7 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
              hold: str = "acceleration", model: Arm | None = None, solver=None,
              rtol: float = 1e-6, atol: float = 1e-8, max_steps: int = 4096, u_max=None,
              noise: Noise | None = None, delay: float = 0.0, throw: bool = True, q0=None,
-             qd0=None, held0=None) -> Solution:
+             qd0=None, held0=None, differentiation: str = "reverse") -> Solution:
     r"""Run ``controller`` on ``arm`` from ``t = 0`` to ``t1`` (module docstring).
 
     **Arguments:**
@@ -102,6 +102,10 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
     - ``q0``, ``qd0``: initial state, default the straight rod at rest; ``held0``: the
       controller's held pytree at the start (default ``controller.init``; e.g. the
       ``held`` of an earlier :class:`Solution` to continue it).
+    - ``differentiation``: ``"reverse"`` (default: ``jax.grad``, ``jax.vjp``) or
+      ``"forward"`` (``jax.jvp``, ``jax.jacfwd``: no reverse pass, so it compiles in well
+      under half the time; for a few parameters, e.g. ``soro_spt.tune(..., mode="forward")``).
+      Static. docs/tuning.md compares the two.
 
     **Returns:** a :class:`Solution` on the fast grid.
     """
@@ -113,7 +117,7 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
     warn_if_float32(arm.young)
     cfg = settings(t1=t1, h_fast=h_fast, slow_every=slow_every, h_slow=h_slow, plant=plant,
                    hold=hold, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps,
-                   delay=delay)
+                   delay=delay, differentiation=differentiation)
     controller.check(arm)
     if cfg.plant == "decomposed" and not isinstance(getattr(controller, "partition", None),
                                                     Partition):

@@ -28,7 +28,9 @@ def advance(field, y, t0, h, args, dt0, frozen, cfg: Settings):
     sol = diffrax.diffeqsolve(
         terms, cfg.solver.solver, t0, t1, dt0, y, args,
         stepsize_controller=diffrax.PIDController(rtol=cfg.rtol, atol=cfg.atol),
-        max_steps=cfg.max_steps, throw=False, saveat=diffrax.SaveAt(t1=True))
+        max_steps=cfg.max_steps, throw=False, saveat=diffrax.SaveAt(t1=True),
+        adjoint=(diffrax.ForwardMode() if cfg.differentiation == "forward"
+                 else diffrax.RecursiveCheckpointAdjoint()))
     y1 = jax.tree_util.tree_map(lambda x: x[-1], sol.ys)
     code = jnp.where(sol.result == diffrax.RESULTS.successful, SUCCESS,
                      jnp.where(sol.result == diffrax.RESULTS.max_steps_reached, MAX_STEPS,

@@ -14,10 +14,14 @@ from ..arm import Arm, as_float_array, concrete, rest_strain
 from ._stiff import Unsplit, ViscoelasticSplit, as_integrator
 
 __all__ = ["Settings", "Noise", "settings", "initial_state", "check_model", "check_u_max",
-           "PLANTS", "HOLDS"]
+           "PLANTS", "HOLDS", "DIFFERENTIATION"]
 
 PLANTS = ("full", "decomposed")
 HOLDS = ("acceleration", "torque")
+#: How a run is differentiated: ``"reverse"`` (``jax.grad``, ``jax.vjp``: diffrax's
+#: checkpointed adjoint) or ``"forward"`` (``jax.jvp``, ``jax.jacfwd``: diffrax's
+#: forward mode; no reverse pass to compile, for a few parameters).
+DIFFERENTIATION = ("reverse", "forward")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,6 +42,7 @@ class Settings:
     atol: float
     max_steps: int
     delay: int = 0
+    differentiation: str = "reverse"
 
     @property
     def num_fast(self) -> int:
@@ -109,7 +114,7 @@ def _positive_int(name, x):
 
 
 def settings(*, t1, h_fast, slow_every, h_slow, plant, hold, solver, rtol, atol, max_steps,
-             delay) -> Settings:
+             delay, differentiation="reverse") -> Settings:
     """Check the static arguments of :func:`soro_spt.simulate` and build :class:`Settings`."""
     h = _positive_float("h_fast", h_fast)
     if h_slow is not None:
@@ -126,6 +131,9 @@ def settings(*, t1, h_fast, slow_every, h_slow, plant, hold, solver, rtol, atol,
         raise ValueError(f"plant must be 'full' or 'decomposed', got {plant!r}")
     if hold not in HOLDS:
         raise ValueError(f"hold must be 'acceleration' or 'torque', got {hold!r}")
+    if differentiation not in DIFFERENTIATION:
+        raise ValueError(f"differentiation must be 'reverse' (jax.grad) or 'forward' "
+                         f"(jax.jvp, jax.jacfwd), got {differentiation!r}")
     solver = as_integrator(solver, plant)
     rtol, atol = _positive_float("rtol", rtol), _positive_float("atol", atol)
     max_steps = _positive_int("max_steps", max_steps)
@@ -138,7 +146,7 @@ def settings(*, t1, h_fast, slow_every, h_slow, plant, hold, solver, rtol, atol,
     delay_periods = 0 if d == 0 else _integer_ratio("delay", d, "h_fast", h, minimum=0)
     return Settings(num_slow=n_slow, slow_every=int(m), h=h, plant=plant, hold=hold,
                     solver=solver, rtol=rtol, atol=atol, max_steps=max_steps,
-                    delay=delay_periods)
+                    delay=delay_periods, differentiation=differentiation)
 
 
 def initial_state(arm: Arm, q0, qd0):
