@@ -31,8 +31,8 @@ DEFAULTS = dict(pieces=CONFIG["pieces"], fast=CONFIG["fast"], t1=CONFIG["t1"],
 #: --quick: a 3-piece arm (2 fast), 2 s horizon at h_f = 0.02 s, 3 Adam steps.
 QUICK = dict(pieces=3, fast=2, t1=2.0, h_fast=0.02, slow_every=5, steps=3)
 QUICK_COST = ("3 pieces (2 fast), 2 s horizon, h_f = 0.02 s, 3 Adam steps. Measured on a "
-              "quiet 2-core CPU from an empty compilation cache: 3.3 min, 164 s of it "
-              "compiling the reverse-mode closed loop")
+              "quiet 2-core CPU from an empty compilation cache: 58 s, 39 s of it "
+              "compiling the forward-mode gradient (--mode reverse: about 3 min)")
 PAPER_GAINS = {"kp": CONFIG["kp"], "kd": CONFIG["kd"], "tau": 1.0}
 
 
