@@ -101,6 +101,18 @@ def test_no_module_imports_upward_and_no_private_names_cross_modules():
     assert not private, "private names imported across modules:\n" + "\n".join(private)
 
 
+def test_every_project_import_names_an_existing_module():
+    """Imports inside functions run only when the function does: a relative import that
+    points nowhere (``from .kinematics import x`` in a subpackage) would fail only then."""
+    missing = []
+    for module, path, is_pkg in _modules():
+        for target, _, line in _imports(module, path, is_pkg):
+            if target.split(".")[0] in ("soro_spt", "experiments", "benchmarks") and \
+                    target not in ALL_MODULES:
+                missing.append(f"{path.relative_to(ROOT)}:{line} imports from {target}")
+    assert not missing, "imports of modules that do not exist:\n" + "\n".join(missing)
+
+
 def _module_aliases(module, path, is_pkg):
     """Names a file binds to project modules (``from soro_spt import plotting``,
     ``import soro_spt.tune as t``), with the module each stands for."""

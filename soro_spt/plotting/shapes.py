@@ -13,7 +13,7 @@ def backbone_snapshots(arm, sol, path, *, times=(0.0, 0.5, 1.0, 2.0, 5.0), refer
     shape (``reference``) dashed; shapes after a failure are marked as frozen."""
     import jax
 
-    from .kinematics import backbone
+    from ..kinematics import backbone
 
     ts = np.asarray(sol.ts)
     fig, axes = figure(1, 2, figsize=(10, 4.2))
