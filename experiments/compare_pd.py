@@ -24,9 +24,11 @@ initial gains in INITIAL_GAINS), all with the same rates (h_f = 0.01 s, h_s = 0.
 the same hold (the law re-formed at the current state between samples) and the same
 actuator bound (saturation |u_i| <= u_max in the simulation; u_max = the larger peak
 force of the two paper-gain controllers on that arm), then simulated until they
-settle (no extrapolation). Cost: about 1-3 min of compilation per controller and arm
-size on a 2-core CPU (a cold compilation cache), then seconds to a minute per Adam
-step (stiff controllers more); use --pieces to pick arm sizes.
+settle (no extrapolation). The gradients are forward mode (--fair-mode forward, the
+default: one tangent per gain, a third of reverse mode's compilation; --fair-mode
+reverse for the other). Cost: tens of seconds to a few minutes of compilation per
+controller and arm size on a 2-core CPU (a cold compilation cache), then seconds to a
+minute per Adam step (stiff controllers more); use --pieces to pick arm sizes.
 
 Wall time to steady state: the compiled run's wall time (compilation reported
 apart) up to the settling time (within a run, by the share of integrator steps
@@ -450,7 +452,8 @@ def fair_table(rows_cfg, paper_rows, a):
             def cost(g, name=name, settings=settings):
                 ctrl = controllers.make(name, config, partition, **g)
                 sol = soro_spt.simulate(arm, ctrl, ref, throw=False,
-                                        u_max=jnp.asarray(u_max, float), **settings)
+                                        u_max=jnp.asarray(u_max, float),
+                                        differentiation=a.fair_mode, **settings)
                 return measures.cost(sol, ref, **DEFAULT_COST_WEIGHTS)
 
             t0 = time.perf_counter()
@@ -466,7 +469,7 @@ def fair_table(rows_cfg, paper_rows, a):
 
             try:
                 res = tune(cost, g0, steps=a.fair_steps, learning_rate=FAIR_LEARNING_RATE,
-                           callback=log)
+                           callback=log, mode=a.fair_mode)
             except (TypeError, ValueError, NotImplementedError) as err:
                 print(f"    skipped {name}: {str(err).splitlines()[0]}", flush=True)
                 continue
@@ -673,6 +676,9 @@ def _parse(argv):
                          "'Stiff solver')")
     ap.add_argument("--fair-steps", type=cli.positive_int, default=FAIR_STEPS, metavar="N",
                     help="Adam steps per controller and arm size (default %(default)s)")
+    ap.add_argument("--fair-mode", choices=["forward", "reverse"], default="forward",
+                    help="how the tuning gradients are computed: forward mode, one tangent "
+                         "per gain (default), or reverse mode (soro_spt.tune's mode)")
     ap.add_argument("--repeat", type=cli.positive_int, default=1, metavar="N",
                     help="runs of each short program, fastest kept (default 1)")
     ap.add_argument("--markdown", default=None, metavar="PATH",
@@ -738,6 +744,7 @@ def _main(argv=None):
                                 min_dwell=records.SETTLING_MIN_DWELL),
                   tolerances=TOLERANCES, fair=a.fair,
                   fair_settings=dict(FAIR, adam_steps=a.fair_steps, solver=a.fair_solver,
+                                     gradient_mode=a.fair_mode,
                                      learning_rate=FAIR_LEARNING_RATE,
                                      initial_gains={n: initial_gains(n) for n in
                                                     (r["controller"] for r in fair_rows)})
