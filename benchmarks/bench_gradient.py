@@ -11,7 +11,9 @@ gradient with respect to the log gains, as ``soro_spt.tune`` computes it: revers
 mode through the simulation (diffrax's checkpointed adjoint inside each period, one
 stored state per slow period) or, with --mode forward, forward mode (``jax.jacfwd``,
 one tangent per gain). Reports the run times (median of --repeat
-interleaved runs), the ratio gradient / forward and both compile times. Set point,
+interleaved runs), the ratio gradient / forward and both compile times; in forward
+mode also the floor of that ratio: one plant evaluation (``forward_dynamics``) against
+its jvp with one tangent per gain, in a jitted loop. Set point,
 arm, gains and rates of experiment 1 (experiments.paper.EXPERIMENT_1); cost
 weights soro_spt.tune.DEFAULT_COST_WEIGHTS. A benchmark, not a test.
 """
@@ -100,6 +102,7 @@ def _main(argv=None):
             out[name] = jax.block_until_ready(prog(theta, arm, ref))
             times[name].append(time.perf_counter() - t0)
     J, grad = out["gradient"]
+    floor = _plant_floor(jax, jnp, soro_spt, arm, len(names), a.repeat) if a.mode == "forward" else None
     med = {k: statistics.median(v) for k, v in times.items()}
     ratio = med["gradient"] / med["forward"]
     rows = [dict(program=k, run_time=med[k], min_run_time=min(times[k]),
@@ -111,6 +114,10 @@ def _main(argv=None):
     print(f"gradient ({a.mode} mode) / forward = {cli.fmt(ratio)} (target <= 5), {a.repeat} interleaved runs; "
           f"compile forward {cli.fmt(compile_times['forward'])} s, gradient "
           f"{cli.fmt(compile_times['gradient'])} s")
+    if floor:
+        print(f"plant evaluation in a loop: {cli.fmt(floor['primal_us'])} us, its jvp with "
+              f"{len(names)} tangents {cli.fmt(floor['jvp_us'])} us: {cli.fmt(floor['ratio'])}x "
+              f"(the ratio's floor where the plant's evaluations dominate)")
     cmd = records.command_line("benchmarks.bench_gradient", argv)
     return records.write_json(
         a.json, experiment="bench_gradient", command=cmd, rows=rows,
@@ -118,8 +125,43 @@ def _main(argv=None):
                     gains={k: g0[k] for k in names}, max_steps=a.max_steps, rtol=a.rtol,
                     atol=a.atol, repeat=a.repeat, cost_weights=DEFAULT_COST_WEIGHTS, mode=a.mode,
                     h_fast=config["h_fast"], slow_every=config["slow_every"]),
-        ratio=ratio, cost=out["forward"], gradient={k: v for k, v in grad.items()},
+        ratio=ratio, plant_floor=floor, cost=out["forward"], gradient={k: v for k, v in grad.items()},
         run_times=times)
+
+
+def _plant_floor(jax, jnp, soro_spt, arm, tangents, repeat, n=2000):
+    """Median time of one ``forward_dynamics`` evaluation and of its jvp with ``tangents``
+    tangents (vmapped, as ``jax.jacfwd`` does), each in a jitted ``fori_loop`` of ``n``."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    q = soro_spt.rest_strain(arm) + 0.3 * jnp.asarray(rng.normal(size=arm.dof))
+    qd, u = (jnp.asarray(rng.normal(size=arm.dof)) for _ in range(2))
+    t = jnp.asarray(rng.normal(size=(3, tangents, arm.dof)))
+    f = lambda q, qd: soro_spt.forward_dynamics(arm, q, qd, u)  # noqa: E731
+
+    def primal(c):  # a tiny explicit step keeps every evaluation dependent on the last
+        return jax.lax.fori_loop(0, n, lambda i, c: (c[0] + 1e-9 * c[1], c[1] + 1e-9 * f(*c)), c)
+
+    def tangent(c):
+        def body(i, c):
+            (q, qd), (tq, tqd) = c
+            a, ta = jax.vmap(lambda dq, dqd: jax.jvp(f, (q, qd), (dq, dqd)), out_axes=(None, 0))(tq, tqd)
+            return (q + 1e-9 * qd, qd + 1e-9 * a), (tq + 1e-9 * tqd, tqd + 1e-9 * ta)
+        return jax.lax.fori_loop(0, n, body, c)
+
+    out = {}
+    for name, fn, x in (("primal_us", primal, (q, qd)), ("jvp_us", tangent, ((q, qd), (t[0], t[1])))):
+        prog = jax.jit(fn).lower(x).compile()
+        jax.block_until_ready(prog(x))
+        ts = []
+        for _ in range(max(repeat, 3)):
+            t0 = time.perf_counter()
+            jax.block_until_ready(prog(x))
+            ts.append(time.perf_counter() - t0)
+        out[name] = 1e6 * statistics.median(ts) / n
+    out["ratio"] = out["jvp_us"] / out["primal_us"]
+    return out
 
 
 def main(argv=None):

@@ -1,6 +1,28 @@
 import os
+from importlib import metadata
 
-import jax
+# XLA:CPU's element-wise fusion emitters instead of its MLIR-based ones: the suite is
+# almost all compilation, and they compile its programs faster (docs/performance.md,
+# "Test suite"); results agree to round-off. Set before JAX's CPU backend starts, and
+# only on the jaxlib series where it was measured (an XLA flag that a jaxlib does not
+# know aborts the process). SORO_SPT_TEST_EMITTERS=default keeps XLA's default.
+LEGACY_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
+LEGACY_EMITTERS_JAXLIB = ((0, 10),)
+
+
+def _jaxlib_series():
+    try:
+        return tuple(int(p) for p in metadata.version("jaxlib").split(".")[:2])
+    except (metadata.PackageNotFoundError, ValueError):
+        return None
+
+
+_flags = os.environ.get("XLA_FLAGS", "")
+if (os.environ.get("SORO_SPT_TEST_EMITTERS", "legacy") != "default"
+        and "fusion_emitters" not in _flags and _jaxlib_series() in LEGACY_EMITTERS_JAXLIB):
+    os.environ["XLA_FLAGS"] = (_flags + " " + LEGACY_EMITTERS).strip()
+
+import jax  # noqa: E402
 
 # float64 in every test (the model's tolerances are round-off level).
 jax.config.update("jax_enable_x64", True)

@@ -61,26 +61,32 @@ def test_delay_shows_the_state_whole_periods_old():
 @pytest.mark.slow
 def test_noise_is_seeded_gaussian_and_vmaps_over_keys():
     std = 1e-3
+    kw = dict(t1=0.4, h_fast=0.01, slow_every=2, hold="torque")
     # Torque hold: the noisy sample is what acts (with hold="acceleration" the torque
-    # between samples is re-formed at the true state).
-    run = eqx.filter_jit(lambda key: S.simulate(
-        ARM, Probe(), REF, t1=0.4, h_fast=0.01, slow_every=2, hold="torque",
-        noise=S.Noise(key, q_std=std, qd_std=2 * std)))
-    a, b = run(jax.random.key(0)), run(jax.random.key(0))
-    np.testing.assert_array_equal(a.q, b.q)  # reproducible
-    n_q = np.asarray(a.records["q"][:-1] - a.q[:-1])
-    n_qd = np.asarray(a.records["qd"][:-1] - a.qd[:-1])
+    # between samples is re-formed at the true state). One program, vmapped over keys
+    # and standard deviations (both leaves of Noise).
+    run = eqx.filter_jit(eqx.filter_vmap(lambda key, s: S.simulate(
+        ARM, Probe(), REF, noise=S.Noise(key, q_std=s, qd_std=2 * s), **kw)))
+    k0, k1, k2 = jax.random.key(0), *jax.random.split(jax.random.key(1), 2)
+    keys = jnp.stack([jax.random.key_data(k) for k in (k0, k0, k1, k2, k0)])
+    stds = jnp.array([std, std, std, std, 0.0])
+    sols = run(jax.vmap(jax.random.wrap_key_data)(keys), stds)
+    again = run(jax.vmap(jax.random.wrap_key_data)(keys), stds)
+    np.testing.assert_array_equal(sols.q, again.q)  # reproducible across calls
+    np.testing.assert_array_equal(sols.q[0], sols.q[1])  # and within a batch
+    assert np.all(np.asarray(sols.status) == 0)
+    assert np.abs(np.asarray(sols.q[2] - sols.q[3])).max() > 0  # different keys differ
+    assert np.abs(np.asarray(sols.q[0] - sols.q[2])).max() > 0
+    n_q = np.asarray(sols.records["q"][0, :-1] - sols.q[0, :-1])
+    n_qd = np.asarray(sols.records["qd"][0, :-1] - sols.qd[0, :-1])
     # 40 samples x 12 strains: mean within 4 sigma / sqrt(480), std within 15 %.
     for noise, s in ((n_q, std), (n_qd, 2 * std)):
         assert abs(noise.mean()) < 4 * s / np.sqrt(noise.size)
         assert abs(noise.std() / s - 1) < 0.15
-    keys = jax.random.split(jax.random.key(1), 3)
-    sols = eqx.filter_vmap(run)(keys)
-    assert sols.q.shape == (3,) + a.q.shape and np.all(np.asarray(sols.status) == 0)
-    assert np.abs(np.asarray(sols.q[0] - sols.q[1])).max() > 0  # different keys differ
-    kw = dict(t1=0.4, h_fast=0.01, slow_every=2, hold="torque")
-    zero = S.simulate(ARM, Probe(), REF, noise=S.Noise(jax.random.key(0)), **kw)
-    np.testing.assert_array_equal(zero.q, S.simulate(ARM, Probe(), REF, **kw).q)
+    # Zero standard deviations: the run without noise (to the round-off of the batched
+    # arithmetic).
+    np.testing.assert_allclose(sols.q[4], S.simulate(ARM, Probe(), REF, **kw).q,
+                               rtol=1e-12, atol=1e-15)
 
 
 @pytest.mark.slow
