@@ -137,7 +137,7 @@ def _plant_floor(jax, jnp, soro_spt, arm, tangents, repeat, n=2000):
     rng = np.random.default_rng(0)
     q = soro_spt.rest_strain(arm) + 0.3 * jnp.asarray(rng.normal(size=arm.dof))
     qd, u = (jnp.asarray(rng.normal(size=arm.dof)) for _ in range(2))
-    t = jnp.asarray(rng.normal(size=(3, tangents, arm.dof)))
+    t = jnp.asarray(rng.normal(size=(2, tangents, arm.dof)))
     f = lambda q, qd: soro_spt.forward_dynamics(arm, q, qd, u)  # noqa: E731
 
     def primal(c):  # a tiny explicit step keeps every evaluation dependent on the last

@@ -63,18 +63,17 @@ def test_noise_is_seeded_gaussian_and_vmaps_over_keys():
     std = 1e-3
     kw = dict(t1=0.4, h_fast=0.01, slow_every=2, hold="torque")
     # Torque hold: the noisy sample is what acts (with hold="acceleration" the torque
-    # between samples is re-formed at the true state). One program, vmapped over keys
-    # and standard deviations (both leaves of Noise).
-    run = eqx.filter_jit(eqx.filter_vmap(lambda key, s: S.simulate(
-        ARM, Probe(), REF, noise=S.Noise(key, q_std=s, qd_std=2 * s), **kw)))
+    # between samples is re-formed at the true state). One program, vmapped over keys.
+    run = eqx.filter_jit(eqx.filter_vmap(lambda key: S.simulate(
+        ARM, Probe(), REF, noise=S.Noise(key, q_std=std, qd_std=2 * std), **kw)))
     k0, k1, k2 = jax.random.key(0), *jax.random.split(jax.random.key(1), 2)
-    keys = jnp.stack([jax.random.key_data(k) for k in (k0, k0, k1, k2, k0)])
-    stds = jnp.array([std, std, std, std, 0.0])
-    sols = run(jax.vmap(jax.random.wrap_key_data)(keys), stds)
-    again = run(jax.vmap(jax.random.wrap_key_data)(keys), stds)
+    keys = jax.vmap(jax.random.wrap_key_data)(
+        jnp.stack([jax.random.key_data(k) for k in (k0, k0, k1, k2)]))
+    sols, again = run(keys), run(keys)
+    plain = S.simulate(ARM, Probe(), REF, **kw)
+    assert sols.q.shape == (4,) + plain.q.shape and np.all(np.asarray(sols.status) == 0)
     np.testing.assert_array_equal(sols.q, again.q)  # reproducible across calls
     np.testing.assert_array_equal(sols.q[0], sols.q[1])  # and within a batch
-    assert np.all(np.asarray(sols.status) == 0)
     assert np.abs(np.asarray(sols.q[2] - sols.q[3])).max() > 0  # different keys differ
     assert np.abs(np.asarray(sols.q[0] - sols.q[2])).max() > 0
     n_q = np.asarray(sols.records["q"][0, :-1] - sols.q[0, :-1])
@@ -83,10 +82,9 @@ def test_noise_is_seeded_gaussian_and_vmaps_over_keys():
     for noise, s in ((n_q, std), (n_qd, 2 * std)):
         assert abs(noise.mean()) < 4 * s / np.sqrt(noise.size)
         assert abs(noise.std() / s - 1) < 0.15
-    # Zero standard deviations: the run without noise (to the round-off of the batched
-    # arithmetic).
-    np.testing.assert_allclose(sols.q[4], S.simulate(ARM, Probe(), REF, **kw).q,
-                               rtol=1e-12, atol=1e-15)
+    # Zero standard deviations: exactly the run without noise.
+    zero = S.simulate(ARM, Probe(), REF, noise=S.Noise(k0), **kw)
+    np.testing.assert_array_equal(zero.q, plain.q)
 
 
 @pytest.mark.slow
