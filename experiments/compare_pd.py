@@ -39,7 +39,6 @@ else DIR/table.md), JSON (--json, experiments.records) and figures (DIR).
 from __future__ import annotations
 
 import os
-import sys
 import time
 
 from experiments import cli, controllers, paper, records
@@ -636,7 +635,7 @@ def error_figures(rows_cfg, trajs, out, suffix=""):
     paths = []
     for pieces, fast, slow in rows_cfg:
         _, arm, _, ref = _setup(pieces, fast)
-        curves, settle = {}, {}
+        curves = {}
         for (p, name), traj in trajs.items():
             if p != pieces:
                 continue

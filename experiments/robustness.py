@@ -211,7 +211,6 @@ def _main(argv):
     a = _parse(argv)
     cli.check_writable(json_path=a.json, folders=(a.out,))
     jax = cli.start_jax(a, host_devices=os.cpu_count())
-    import numpy as np
 
     from soro_spt.sweep import batch_size, sweep
 

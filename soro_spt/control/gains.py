@@ -6,7 +6,6 @@ under ``jit``/``vmap``), so batches of gains can be built with ``eqx.filter_vmap
 
 from __future__ import annotations
 
-import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 

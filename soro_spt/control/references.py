@@ -11,7 +11,6 @@ from typing import Callable
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ..arm import Arm, as_float_array
 
