@@ -31,7 +31,7 @@ import jax.numpy as jnp
 
 from ..arm import Arm, as_float_array, rest_strain
 from ..dynamics import mass_matrix
-from ..partition import Partition, blocks, merge, split
+from ..partition import Partition, merge, split
 from ..terms import ModelTerms
 from .gains import apply_gain, check_gain, check_gain_dim
 from .protocol import Controller
