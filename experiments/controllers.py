@@ -13,7 +13,9 @@ strain) and returns a :class:`soro_spt.control.Controller` for its arm:
   layers; or ``ki_fast``, ``ki_slow``), designed on ``model`` (the controller's arm,
   default the configuration's paper arm) at the configuration's set point; design
   variants ``feedforward_rate`` ("fast" / "slow"), ``damping`` ("sample" / "target"),
-  ``coupled`` (1 / 0).
+  ``coupled`` (1 / 0); ``ramp`` (s, default 0: none; the configuration's
+  ``robust_gains`` may set it) approaches the set point over a path with ``Kp`` scheduled
+  on the path's inertia (``ScheduledStrainRegulator.shaped``).
 
 ``INITIAL_GAINS``: starting gains for tuning the controllers whose gains are not
 ``kp``, ``kd``. Derivations and measurements: docs/controllers.md.
@@ -61,7 +63,7 @@ def _robust(config, partition, model=None, **gains):
     if "strain" not in config:
         raise ValueError("the robust regulator needs the configuration's set point "
                          "(config['strain']) to shape its gains")
-    g = dict(ROBUST_DEFAULTS, **gains)
+    g = {**ROBUST_DEFAULTS, **config.get("robust_gains", {}), **gains}
     if "coupled" in g:
         g["coupled"] = bool(g["coupled"])
     ki = g.pop("ki")
@@ -69,6 +71,12 @@ def _robust(config, partition, model=None, **gains):
     g.setdefault("ki_slow", ki)
     model = soro_spt.paper_arm(config["pieces"]) if model is None else model
     q_d = soro_spt.SetPoint.uniform(config["pieces"], config["strain"]).q
+    ramp = g.pop("ramp", 0.0)
+    if ramp:
+        if g.pop("shape_from", "target") != "target" or g.pop("damping", "sample") != "sample":
+            raise ValueError("the robust controller with a ramp schedules its gains along the "
+                             "path: shape_from must be 'target' and damping 'sample'")
+        return soro_spt.ScheduledStrainRegulator.shaped(partition, model, q_d, ramp=ramp, **g)
     q_from = soro_spt.rest_strain(model) if g.pop("shape_from", "target") == "start" else None
     return soro_spt.RobustStrainRegulator.shaped(partition, model, q_d, q_from=q_from, **g)
 
@@ -79,7 +87,7 @@ CONTROLLERS = {"spt": _spt, "pd": _pd, "ct": _ct, "robust": _robust}
 #: The gains (keyword arguments of :func:`make`) each controller takes.
 GAINS = {"spt": ("kp", "kd", "tau"), "pd": ("kp", "kd"), "ct": ("kp", "kd", "tau", "fast_tau"),
          "robust": (*ROBUST_DEFAULTS, "ki_fast", "ki_slow", "feedforward_rate", "damping",
-                    "coupled", "shape_from")}
+                    "coupled", "shape_from", "ramp")}
 
 
 def _choices():

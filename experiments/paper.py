@@ -15,9 +15,12 @@ __all__ = ["EXPERIMENT_1", "EXPERIMENT_2", "TABLE_1", "PAPER_TABLE_1_TIMES", "se
 EXPERIMENT_1 = dict(pieces=6, fast=4, kp=5.0, kd=0.5, strain=(0.0, 0.0, 0.0, 1.0, 0.5, 0.0),
                     t1=10.0, h_fast=0.01, slow_every=10)
 #: Experiment 2: five-axis strain regulation, 10 pieces (6 fast / 4 slow), Kp = 10, Kd = 2.
+#: ``robust_gains``: the robust regulator approaches this set point over an 8 s path with
+#: its stiffness scheduled on the path's inertia (``ScheduledStrainRegulator``; with the
+#: set point's gains alone it diverges here with torques held: docs/controllers.md).
 EXPERIMENT_2 = dict(pieces=10, fast=6, kp=10.0, kd=2.0,
                     strain=(0.0, math.pi / 3, math.pi, 0.85, 0.5, math.pi / 4),
-                    t1=10.0, h_fast=0.01, slow_every=10)
+                    t1=10.0, h_fast=0.01, slow_every=10, robust_gains=dict(ramp=8.0))
 #: Table 1 rows: (pieces, fast, slow); gains and set point of experiment 1.
 TABLE_1 = ((6, 4, 2), (8, 5, 3), (10, 7, 3))
 #: Table 1 of the paper (A100 GPU), time to steady state in seconds: (SPT, PD).

@@ -8,7 +8,8 @@ to the configuration's set point. The controller's gains are designed on its mod
 (the robust regulator shapes them from the model's inertia and gravity stiffness).
 
     python -m experiments.robust_box                        # robust, experiment 1, torque hold
-    python -m experiments.robust_box --experiment 2
+    python -m experiments.robust_box --experiment 2          # along an 8 s path (its default)
+    python -m experiments.robust_box --experiment 2 --gain ramp=0 --members nominal
     python -m experiments.robust_box --controller spt --hold acceleration --t1 10
     python -m experiments.robust_box --gain omega=4 --gain ki=0.5 --members nominal singles
     python -m experiments.robust_box --spectral-radius --members nominal
@@ -36,7 +37,7 @@ DELTAS = dict(young=0.2, viscosity=0.2, density=0.1, tip=0.1)
 GROUPS = ("nominal", "singles", "corners")
 SOLVER = dict(rtol=1e-6, atol=1e-8, max_steps=4096)
 #: Design choices among the gains (static: a new program for each value).
-STATIC_GAINS = ("feedforward_rate", "damping", "coupled", "shape_from")
+STATIC_GAINS = ("feedforward_rate", "damping", "coupled", "shape_from", "ramp")
 QUICK_COST = ("experiment 1, the exact model and the two density errors only; 32 s on a "
               "quiet 2-core CPU from an empty compilation cache, 22 s of it compiling")
 

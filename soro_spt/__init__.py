@@ -31,6 +31,7 @@ from .control import Controller as Controller
 from .control import PDController as PDController
 from .control import ComputedTorqueController as ComputedTorqueController
 from .control import RobustStrainRegulator as RobustStrainRegulator
+from .control import ScheduledStrainRegulator as ScheduledStrainRegulator
 from .terms import ModelTerms as ModelTerms
 from .simulate import Noise as Noise
 from .simulate import SimulationError as SimulationError

@@ -10,7 +10,9 @@ r"""Strain-regulation controllers under one sampled-controller protocol.
 - :mod:`~soro_spt.control.computed_torque`: :class:`ComputedTorqueController`, single-rate
   computed torque with SPT's poles;
 - :mod:`~soro_spt.control.robust`: :class:`RobustStrainRegulator`, two-rate PD+ with
-  integral action that keeps the arm's elastic and viscous forces.
+  integral action that keeps the arm's elastic and viscous forces;
+- :mod:`~soro_spt.control.scheduled`: :class:`ScheduledStrainRegulator`, the same law
+  along a ramp to the set point, its stiffness scheduled on the ramp's inertia.
 
 Gains are array leaves (``jax.vmap``/``jax.grad`` reach them); build batches with
 ``eqx.filter_vmap`` over the constructors. Derivations: docs/controllers.md.
@@ -30,6 +32,8 @@ from .references import SetPoint as SetPoint
 from .robust import RobustHeld as RobustHeld
 from .robust import RobustStrainRegulator as RobustStrainRegulator
 from .references import Trajectory as Trajectory
+from .scheduled import ScheduledHeld as ScheduledHeld
+from .scheduled import ScheduledStrainRegulator as ScheduledStrainRegulator
 from .references import check_reference as check_reference
 from .references import tracking_errors as tracking_errors
 from .spt import SPTController as SPTController
