@@ -102,8 +102,9 @@ def build(cfg: dict, controller: str = "spt", model: dict | None = None):
 
 
 def plants_for(ctrl, quick: bool = False):
-    """The full plant, and the decomposed one for a controller with a partition."""
-    if quick or getattr(ctrl, "partition", None) is None:
+    """The full plant, and the decomposed one for a controller with a partition and a
+    fast/slow coupling (SPT, computed torque)."""
+    if quick or not ctrl.decomposable:
         return ("full",)
     return PLANTS
 

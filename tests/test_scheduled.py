@@ -153,3 +153,18 @@ def test_experiments_make_it_with_a_ramp():
         controllers.make("robust", small, part, ramp=2.0, shape_from="start")
     with pytest.raises(ValueError, match="ramp must be > 0"):
         ScheduledStrainRegulator.shaped(PART, ARM, REF.q, ramp=0.0)
+
+
+def test_decomposed_plant_needs_a_coupling():
+    """The robust laws have a partition but no fast/slow coupling: the decomposed plant
+    is refused before anything compiles, and the experiments run them on the full plant
+    only."""
+    from experiments.two_axis import plants_for
+
+    spt = S.SPTController(PART, S.FastBackstepping(5.0, 0.5))
+    assert spt.decomposable and plants_for(spt) == ("full", "decomposed")
+    for c in (_scheduled(), _robust()):
+        assert not c.decomposable and plants_for(c) == ("full",)
+        with pytest.raises(ValueError, match="partition and coupling"):
+            S.simulate(ARM, c, REF, t1=0.1, plant="decomposed")
+    assert not S.PDController(5.0, 0.5).decomposable

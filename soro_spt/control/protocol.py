@@ -80,3 +80,10 @@ class Controller(eqx.Module):
     def coupling(self, held):
         """``(qdd_s, qdd_f)``: held accelerations each subsystem assumes for the other."""
         raise NotImplementedError(f"{type(self).__name__} has no fast/slow coupling")
+
+    @property
+    def decomposable(self) -> bool:
+        """Whether ``plant="decomposed"`` applies: a fast/slow partition and a
+        :meth:`coupling` of its own."""
+        return (getattr(self, "partition", None) is not None
+                and type(self).coupling is not Controller.coupling)

@@ -119,10 +119,11 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
                    hold=hold, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps,
                    delay=delay, differentiation=differentiation)
     controller.check(arm)
-    if cfg.plant == "decomposed" and not isinstance(getattr(controller, "partition", None),
-                                                    Partition):
+    if cfg.plant == "decomposed" and not (
+            isinstance(getattr(controller, "partition", None), Partition)
+            and controller.decomposable):
         raise ValueError(f"plant='decomposed' needs a controller with a fast/slow partition "
-                         f"(e.g. SPTController), got {type(controller).__name__}")
+                         f"and coupling (e.g. SPTController), got {type(controller).__name__}")
     check_reference(arm, reference)
     check_model(arm, model)
     u_max = check_u_max(arm, u_max)
