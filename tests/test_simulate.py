@@ -171,7 +171,11 @@ def test_exhausted_step_budget_is_reported():
 @pytest.mark.slow
 def test_model_argument_is_the_controllers_arm():
     """``model=`` equal to the plant reproduces the exact-model run; a wrong stiffness in
-    the model changes the closed loop (the inversion uses the model, the plant the arm)."""
+    the model changes the closed loop (the inversion uses the model, the plant the arm).
+
+    Without ``model=`` the solver's first stage of each period reuses the sample's terms
+    (the plant's own at the period's start); with it the solver evaluates that stage
+    itself: the two paths give the same run, step for step."""
     arm = S.paper_arm(2, quadrature_points=1)
     part, ref = Partition.proximal(2, 1), SetPoint.uniform(2, [0, 0, 0, 1, 0.3, 0])
     ctrl = SPTController(part, FastBackstepping(jnp.asarray(5.0), jnp.asarray(0.5)))
@@ -181,6 +185,9 @@ def test_model_argument_is_the_controllers_arm():
     wrong = simulate_spt(arm, ctrl, ref, model=S.paper_arm(2, quadrature_points=1,
                                                            young=1.001 * 110e3), **kw)
     np.testing.assert_allclose(same.q, exact.q, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(same.qd, exact.qd, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(same.u, exact.u, rtol=1e-12, atol=1e-10)
+    np.testing.assert_array_equal(same.num_steps, exact.num_steps)
     # 0.1 % of stiffness error already moves the strains by more than 1e-3
     # (docs/controllers.md, "Robustness to model error").
     assert int(wrong.status) == SUCCESS

@@ -4,6 +4,7 @@ fewer steps (Dopri5's steps are bounded by stability, not accuracy), and errors 
 solver choices it cannot honour.
 """
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -63,3 +64,28 @@ def test_solver_errors():
         soro_spt.simulate(arm, spt, ref, t1=1.0, solver="kvaerno5")
     with pytest.raises(TypeError, match="ViscoelasticSplit.solver"):
         soro_spt.ViscoelasticSplit(diffrax.Kvaerno5())
+
+
+def test_first_stage_hand_over_matches_the_solver_state():
+    """Explicit FSAL Runge-Kutta methods take the period's first field evaluation from
+    the closed loop: the state handed over has the layout of the solver's own (diffrax's
+    ``(first_step, f0)``), and a step from it equals a step from the solver's own init."""
+    from soro_spt.simulate._stiff import as_integrator
+
+    field = lambda t, y, args: (y[1], -4.0 * y[0] - 0.1 * y[1])  # noqa: E731
+    y0 = (jnp.asarray([1.0, -0.5]), jnp.asarray([0.2, 0.0]))
+    for solver, takes in ((diffrax.Dopri5(), True), (diffrax.Tsit5(), True),
+                          (diffrax.Kvaerno5(), False), (diffrax.Euler(), False)):
+        integ = as_integrator(solver, "full")
+        assert integ.takes_first_stage() is takes, solver
+        if not takes:
+            continue
+        term = diffrax.ODETerm(field)
+        own = solver.init(term, 0.0, 0.1, y0, None)
+        handed = integ.first_stage_state(field(0.0, y0, None))
+        assert jax.tree_util.tree_structure(own) == jax.tree_util.tree_structure(handed)
+        a = solver.step(term, 0.0, 0.1, y0, None, own, made_jump=False)[0]
+        b = solver.step(term, 0.0, 0.1, y0, None, handed, made_jump=False)[0]
+        for x, z in zip(a, b):
+            np.testing.assert_allclose(x, z, rtol=1e-14, atol=1e-15)
+    assert not soro_spt.ViscoelasticSplit().takes_first_stage()

@@ -35,6 +35,10 @@ def run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, cfg: Se
     part = controller.partition if decomposed else None
     sensor = Sensor(cfg.delay, noise)
     fast_row = block_row_field(part, fast=True) if decomposed else None
+    # The sample reads the plant's true state with the plant's own model: its terms are
+    # the plant's at the period's start, so the solver's first stage reuses them.
+    share_first_stage = (not decomposed and model is None and not cfg.delay
+                         and noise is None and cfg.solver.takes_first_stage())
     slow_row = block_row_field(part, fast=False) if decomposed else None
 
     def point(k, y, past):
@@ -57,7 +61,9 @@ def run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, cfg: Se
                                                     fail.failed, cfg)
             y1 = (merge(part, q_f, q_s), merge(part, qd_f, qd_s))
         else:
-            y1, steps, acc, code = advance(full_field, y, at.t, h, args, dt, fail.failed, cfg)
+            f0 = (y[1], at.terms.accelerations(u)) if share_first_stage else None
+            y1, steps, acc, code = advance(full_field, y, at.t, h, args, dt, fail.failed, cfg,
+                                           f0=f0)
         fail = fail.record(code, at.t, *y)
         out = dict(q=y[0], qd=y[1], u=u, num_steps=steps, records=records)
         return (y1, held, past, next_dt(h, acc, dt), fail), out

@@ -18,10 +18,13 @@ def all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
-def advance(field, y, t0, h, args, dt0, frozen, cfg: Settings):
+def advance(field, y, t0, h, args, dt0, frozen, cfg: Settings, f0=None):
     """Solve over one period (zero length when ``frozen``: a failed run stays put).
 
-    Returns ``(y1, steps, accepted, code)``; on failure ``y1`` is the input ``y``.
+    ``f0``: ``field(t0, y, args)`` if the caller has it already (only for a solver whose
+    :meth:`~soro_spt.simulate._stiff.Unsplit.takes_first_stage`): the solver starts from
+    it instead of evaluating it again. Returns ``(y1, steps, accepted, code)``; on
+    failure ``y1`` is the input ``y``.
     """
     t1 = t0 + jnp.where(frozen, 0.0, h)
     terms, args = cfg.solver.terms(field, y, args)
@@ -29,6 +32,7 @@ def advance(field, y, t0, h, args, dt0, frozen, cfg: Settings):
         terms, cfg.solver.solver, t0, t1, dt0, y, args,
         stepsize_controller=diffrax.PIDController(rtol=cfg.rtol, atol=cfg.atol),
         max_steps=cfg.max_steps, throw=False, saveat=diffrax.SaveAt(t1=True),
+        solver_state=None if f0 is None else cfg.solver.first_stage_state(f0),
         adjoint=(diffrax.ForwardMode() if cfg.differentiation == "forward"
                  else diffrax.RecursiveCheckpointAdjoint()))
     y1 = jax.tree_util.tree_map(lambda x: x[-1], sol.ys)

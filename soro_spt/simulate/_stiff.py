@@ -51,6 +51,17 @@ class Unsplit(eqx.Module):
     def terms(self, field, y, args):
         return diffrax.ODETerm(field), args
 
+    def takes_first_stage(self) -> bool:
+        """Whether a period's first field evaluation, already made by the caller, can be
+        handed to the solver: an explicit Runge-Kutta method whose last stage is the next
+        step's first (FSAL: Dopri5, Tsit5, Bosh3), whose state is that evaluation."""
+        return isinstance(self.solver, diffrax.AbstractERK) and bool(self.solver.tableau.fsal)
+
+    def first_stage_state(self, f0):
+        """The FSAL solver's state holding ``f0`` as its first stage (diffrax's
+        ``(first_step, f0)``: ``first_step`` false, so the stage is not re-evaluated)."""
+        return jnp.asarray(False), f0
+
 
 class ViscoelasticSplit(eqx.Module):
     """IMEX integration of the full plant: its Kelvin-Voigt forces through the mass matrix
@@ -67,6 +78,10 @@ class ViscoelasticSplit(eqx.Module):
         if not isinstance(self.solver, tuple(IMEX_SOLVERS.values())):
             raise TypeError(f"ViscoelasticSplit.solver must be a diffrax IMEX solver "
                             f"(KenCarp3, KenCarp4 or KenCarp5), got {self.solver!r}")
+
+    def takes_first_stage(self) -> bool:
+        """False: the split's terms are not the plain field (:meth:`Unsplit.takes_first_stage`)."""
+        return False
 
     def terms(self, field, y, args):
         """``(MultiTerm(f_E, f_I), args with the frozen linear part)`` for one period of
