@@ -135,7 +135,8 @@ def metrics(sol, reference, band: float = SETTLING_BAND, min_dwell: float = SETT
 
 
 def evaluation_weights(sol):
-    """Per-period cost in dynamics evaluations (sample + FSAL restart + 6 per Dopri5 step)."""
+    """Per-period cost in dynamics evaluations, roughly: the sample (with the solver's first
+    stage, from the sample's terms or its own) + 6 per Dopri5 step."""
     import numpy as np
 
     return 2.0 + 6.0 * np.asarray(sol.num_steps, float)
