@@ -3,6 +3,7 @@ scheduled stiffness, the robust regulator after the ramp, Lyapunov decrease."""
 
 import functools
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -72,16 +73,17 @@ def test_scheduled_stiffness_gives_the_design_bandwidth_along_the_path():
     c = _scheduled(omega=omega)
     robust = _robust(omega=omega)
     np.testing.assert_allclose(c.kp, robust.kp, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(c.scheduled_kp(ARM, REF.q), robust.kp, rtol=1e-12, atol=1e-9)
     q0 = S.rest_strain(ARM)
+    mass, kp_of = eqx.filter_jit(S.mass_matrix), eqx.filter_jit(c.scheduled_kp)
+    np.testing.assert_allclose(kp_of(ARM, REF.q), robust.kp, rtol=1e-12, atol=1e-9)
     for t in (0.0, 0.25 * RAMP, 0.7 * RAMP):
         r = c.path(t, REF(t), q0, 0.0)[0]
-        M = np.asarray(S.mass_matrix(ARM, r))
-        shaped = np.asarray(c.scheduled_kp(ARM, r) - c.kp_static)
+        M = np.asarray(mass(ARM, r))
+        shaped = np.asarray(kp_of(ARM, r) - c.kp_static)
         np.testing.assert_allclose(np.linalg.solve(M, shaped), omega**2 * np.eye(ARM.dof),
                                    atol=1e-9 * omega**2)
     # Not trivially so: the straight rod's inertia differs from the set point's.
-    assert not np.allclose(S.mass_matrix(ARM, q0), S.mass_matrix(ARM, REF.q), rtol=1e-2)
+    assert not np.allclose(mass(ARM, q0), mass(ARM, REF.q), rtol=1e-2)
 
 
 @pytest.mark.parametrize("ki", [0.0, 1.0])

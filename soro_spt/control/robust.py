@@ -37,7 +37,8 @@ from .gains import apply_gain, check_gain, check_gain_dim
 from .protocol import Controller
 from .references import tracking_errors
 
-__all__ = ["RobustStrainRegulator", "RobustHeld", "FEEDFORWARD_RATES", "DAMPING", "parallel_sum"]
+__all__ = ["RobustStrainRegulator", "RobustHeld", "FEEDFORWARD_RATES", "DAMPING", "parallel_sum",
+           "shaping_terms"]
 
 #: Where the slow layer's static feedforward ``K_m (q^d - q*) - G_m(q)`` is formed.
 FEEDFORWARD_RATES = ("fast", "slow")
@@ -82,6 +83,18 @@ def _abs_symmetric(A):
     """``|A| = V |Lambda| V^T`` of the symmetric part of ``A``."""
     lam, V = jnp.linalg.eigh(0.5 * (A + A.T))
     return (V * jnp.abs(lam)) @ V.T
+
+
+@eqx.filter_jit
+def shaping_terms(model: Arm, q_d, q_from=None):
+    """``(M, |dG_m/dq (q^d)|)`` of :meth:`RobustStrainRegulator.shaped`: ``M = M_m(q^d)``,
+    or ``2 (M_m(q_from)^{-1} + M_m(q^d)^{-1})^{-1}`` with ``q_from``. One compiled program
+    (evaluated op by op, the first call spends seconds compiling each operation)."""
+    M = mass_matrix(model, q_d)
+    if q_from is not None:
+        M = 2.0 * parallel_sum(mass_matrix(model, q_from), M)
+    dG = jax.jacfwd(lambda q: ModelTerms(model, q, None).gravity_and_tip())(q_d)
+    return M, _abs_symmetric(dG)
 
 
 class RobustStrainRegulator(Controller):
@@ -150,12 +163,10 @@ class RobustStrainRegulator(Controller):
         Traceable: under ``eqx.filter_vmap`` over models each member gets its own gains.
         """
         q_d = as_float_array(q_d)
-        M = mass_matrix(model, q_d)
-        if q_from is not None:
-            M = 2.0 * parallel_sum(mass_matrix(model, as_float_array(q_from)), M)
-        dG = jax.jacfwd(lambda q: ModelTerms(model, q, None).gravity_and_tip())(q_d)
+        q_from = None if q_from is None else as_float_array(q_from)
+        M, abs_dG = shaping_terms(model, q_d, q_from)
         omega, zeta = as_float_array(omega), as_float_array(zeta)
-        kp = omega**2 * M + gravity_margin * _abs_symmetric(dG)
+        kp = omega**2 * M + gravity_margin * abs_dG
         if damping not in DAMPING:
             raise ValueError(f"damping must be 'sample' (Kd = 2 zeta omega M_m(q) at each "
                              f"sample) or 'target' (M_m(q^d)), got {damping!r}")

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 from ..arm import Arm, as_float_array, concrete
 from ..dynamics import mass_matrix
 from ..partition import Partition
-from .robust import RobustHeld, RobustStrainRegulator
+from .robust import RobustHeld, RobustStrainRegulator, shaping_terms
 
 __all__ = ["ScheduledStrainRegulator", "ScheduledHeld", "smoothstep"]
 
@@ -106,7 +106,7 @@ class ScheduledStrainRegulator(RobustStrainRegulator):
             ki_fast=ki_fast, ki_slow=ki_slow, feedforward_rate=feedforward_rate,
             damping="sample", coupled=coupled)
         omega2 = as_float_array(omega) ** 2
-        kp_static = base.kp - omega2 * _sym(mass_matrix(model, as_float_array(q_d)))
+        kp_static = base.kp - omega2 * _sym(shaping_terms(model, as_float_array(q_d))[0])
         return cls(partition, base.kp, kd=base.kd, kd_mass=base.kd_mass,
                    ki_fast=base.ki_fast, ki_slow=base.ki_slow,
                    feedforward_rate=feedforward_rate, coupled=coupled, ramp=ramp,
