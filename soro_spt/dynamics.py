@@ -34,6 +34,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
@@ -187,6 +188,7 @@ def _forces(arm: Arm, q, qd, local, frames):
     return Q.reshape(-1) + _elastic_viscous(arm, q, qd)
 
 
+@eqx.filter_jit
 def mass_matrix(arm: Arm, q) -> jax.Array:
     """Generalised mass matrix ``M(q) = int J^T Ma J dX``, (6N, 6N), SPD."""
     q = check_strain(arm, q)
@@ -200,6 +202,7 @@ def _mass_and_forces(arm: Arm, q, qd):
     return _mass(arm, local, frames), _forces(arm, q, qd, local, frames)
 
 
+@eqx.filter_jit
 def noncontrol_forces(arm: Arm, q, qd) -> jax.Array:
     r"""All non-control generalised forces ``s(q, qd)`` (6N,):
     ``-(C1 + C2 + D) qd - K (q - q*) - Y qd + Q_g + Q_tip`` (fast path)."""
@@ -208,6 +211,7 @@ def noncontrol_forces(arm: Arm, q, qd) -> jax.Array:
     return _forces(arm, q, qd, local, chain(local))
 
 
+@eqx.filter_jit
 def mass_and_forces(arm: Arm, q, qd) -> tuple[jax.Array, jax.Array]:
     """``(M(q), s(q, qd))`` in one pass (what controllers need)."""
     q, qd = check_strain(arm, q), check_strain(arm, qd, "qd")

@@ -4,6 +4,7 @@ gravity/buoyancy and tip-load potential. Along any motion
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
@@ -15,6 +16,7 @@ from .kinematics import chain, check_strain, local_kinematics
 __all__ = ["potential_energy", "kinetic_energy", "energy"]
 
 
+@eqx.filter_jit
 def potential_energy(arm: Arm, q) -> jax.Array:
     """Elastic + gravity/buoyancy + tip-load potential energy (J)."""
     q = check_strain(arm, q)
@@ -29,12 +31,14 @@ def potential_energy(arm: Arm, q) -> jax.Array:
     return elastic + gravity + tip
 
 
+@eqx.filter_jit
 def kinetic_energy(arm: Arm, q, qd) -> jax.Array:
     """``T = 1/2 qd^T M(q) qd`` (J)."""
     qd = check_strain(arm, qd, "qd")
     return 0.5 * qd @ mass_matrix(arm, q) @ qd
 
 
+@eqx.filter_jit
 def energy(arm: Arm, q, qd) -> jax.Array:
     """Total energy ``T + V_elastic + V_g + V_tip`` (J); ``dE/dt = qd^T (u - Y qd - D qd)``."""
     return kinetic_energy(arm, q, qd) + potential_energy(arm, q)

@@ -10,6 +10,7 @@ of terms between a control law and the plant's response at the same state.
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
@@ -73,6 +74,7 @@ def accelerations_of(pieces: PieceTerms, u=None) -> jax.Array:
     return jax.lax.custom_linear_solve(mass_times, b, mass_solve, symmetric=True)
 
 
+@eqx.filter_jit
 def forward_dynamics(arm: Arm, q, qd, u=None) -> jax.Array:
     r"""Generalised accelerations ``qdd = M(q)^{-1} (s(q, qd) + u)``, (6N,). ``u`` defaults to 0.
 
@@ -87,6 +89,7 @@ def forward_dynamics(arm: Arm, q, qd, u=None) -> jax.Array:
     return accelerations_of(pieces, None if u is None else check_strain(arm, u, "u"))
 
 
+@eqx.filter_jit
 def inverse_dynamics(arm: Arm, q, qd, qdd) -> jax.Array:
     r"""The generalised force that gives the accelerations ``qdd``:
     ``u = M(q) qdd - s(q, qd)``, (6N,).

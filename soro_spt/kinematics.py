@@ -169,6 +169,7 @@ def chain(local: LocalKinematics) -> Chain:
     return Chain(RG=RG, pG=pG, eta_b=pw.twist_to_child(RG, pG, V), etad_b=pw.twist_to_child(RG, pG, A), tip=(RGt, pGt))
 
 
+@eqx.filter_jit
 def tip_pose(arm: Arm, q) -> jax.Array:
     """Pose of the tip frame ``g(L)`` in the base frame, (4, 4)."""
     q = check_strain(arm, q)
@@ -176,6 +177,7 @@ def tip_pose(arm: Arm, q) -> jax.Array:
     return lie.pose(R[..., 0], p[..., 0])
 
 
+@eqx.filter_jit
 def backbone(arm: Arm, q, points_per_piece: int = 10) -> jax.Array:
     """Backbone positions in the base frame, (N * points_per_piece + 1, 3), base first."""
     q = check_strain(arm, q)
