@@ -41,3 +41,16 @@ if os.environ.get("SORO_SPT_TEST_CACHE", "1") != "0":
         jax.config.update("jax_compilation_cache_dir", folder)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
         jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+#: The files whose tests take longest (mostly compilation), heaviest first. pytest-xdist's
+#: ``--dist loadfile`` hands whole files to the workers in collection order, so running
+#: these first keeps one worker from finishing a long file alone at the end.
+HEAVY_FIRST = ("test_closed_loop_sweeps.py", "test_controllers.py", "test_simulate.py",
+               "test_articulated.py", "test_realism.py", "test_statics.py", "test_rates.py",
+               "test_experiments.py", "test_scheduled.py", "test_stiff.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(os.path.basename(str(item.fspath)), len(rank)))
