@@ -35,6 +35,8 @@ import abc
 
 import equinox as eqx
 
+from ..partition import Partition
+
 __all__ = ["Controller"]
 
 
@@ -85,5 +87,5 @@ class Controller(eqx.Module):
     def decomposable(self) -> bool:
         """Whether ``plant="decomposed"`` applies: a fast/slow partition and a
         :meth:`coupling` of its own."""
-        return (getattr(self, "partition", None) is not None
+        return (isinstance(getattr(self, "partition", None), Partition)
                 and type(self).coupling is not Controller.coupling)

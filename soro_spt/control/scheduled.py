@@ -25,6 +25,8 @@ leaves (docs/controllers.md, "The robust regulator along a path").
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -62,6 +64,11 @@ class ScheduledHeld(RobustHeld):
 
 def _sym(A):
     return 0.5 * (A + A.T)
+
+
+def _robust_fields(reg: RobustStrainRegulator) -> dict:
+    """The fields :class:`RobustStrainRegulator` declares, as ``reg`` has them."""
+    return {f.name: getattr(reg, f.name) for f in dataclasses.fields(RobustStrainRegulator)}
 
 
 class ScheduledStrainRegulator(RobustStrainRegulator):
@@ -107,10 +114,7 @@ class ScheduledStrainRegulator(RobustStrainRegulator):
             damping="sample", coupled=coupled)
         omega2 = as_float_array(omega) ** 2
         kp_static = base.kp - omega2 * _sym(shaping_terms(model, as_float_array(q_d))[0])
-        return cls(partition, base.kp, kd=base.kd, kd_mass=base.kd_mass,
-                   ki_fast=base.ki_fast, ki_slow=base.ki_slow,
-                   feedforward_rate=feedforward_rate, coupled=coupled, ramp=ramp,
-                   omega2=omega2, kp_static=_sym(kp_static))
+        return cls(**_robust_fields(base), ramp=ramp, omega2=omega2, kp_static=_sym(kp_static))
 
     # -- the path and the schedule
     def path(self, t, ref, q_from, t_from):
@@ -126,10 +130,7 @@ class ScheduledStrainRegulator(RobustStrainRegulator):
 
     def _with_kp(self, kp) -> RobustStrainRegulator:
         """The robust regulator with stiffness gain ``kp``."""
-        return RobustStrainRegulator(self.partition, kp, kd=self.kd, kd_mass=self.kd_mass,
-                                     ki_fast=self.ki_fast, ki_slow=self.ki_slow,
-                                     feedforward_rate=self.feedforward_rate,
-                                     coupled=self.coupled)
+        return RobustStrainRegulator(**dict(_robust_fields(self), kp=kp))
 
     def _at(self, terms, t, ref, held):
         r = self.path(t, ref, held.q_from, held.t_from)

@@ -45,7 +45,6 @@ import jax
 from ..arm import Arm
 from ..control.protocol import Controller
 from ..control.references import check_reference
-from ..partition import Partition
 from ..precision import warn_if_float32
 from ._closed_loop import run
 from ._stiff import ViscoelasticSplit
@@ -119,9 +118,7 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
                    hold=hold, solver=solver, rtol=rtol, atol=atol, max_steps=max_steps,
                    delay=delay, differentiation=differentiation)
     controller.check(arm)
-    if cfg.plant == "decomposed" and not (
-            isinstance(getattr(controller, "partition", None), Partition)
-            and controller.decomposable):
+    if cfg.plant == "decomposed" and not controller.decomposable:
         raise ValueError(f"plant='decomposed' needs a controller with a fast/slow partition "
                          f"and coupling (e.g. SPTController), got {type(controller).__name__}")
     check_reference(arm, reference)
