@@ -114,6 +114,10 @@ def check_gains(name: str, gains: dict) -> None:
                                  f"{choices[key]}, got {value!r}")
         elif isinstance(value, str):
             raise ValueError(f"the {name} controller's {key} must be a number, got {value!r}")
+    ramp = gains.get("ramp", 0.0)
+    if name == "robust" and not (isinstance(ramp, (int, float)) and ramp >= 0):
+        raise ValueError(f"the robust controller's ramp must be a duration >= 0 s (0: no "
+                         f"path), got {ramp!r}")
 
 
 def make(name: str, config: dict, partition, *, model=None, **gains):

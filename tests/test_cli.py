@@ -54,6 +54,7 @@ BAD = [
     (robust_box, ["--gain", "shape_from=bogus"], "shape_from must be one of"),
     (robust_box, ["--gain", "foo=1"], "got 'foo'"),
     (robust_box, ["--gain", "omega=fast"], "omega must be a number"),
+    (robust_box, ["--gain", "ramp=-1"], "ramp must be a duration >= 0 s"),
     (robust_box, ["--controller", "spt", "--gain", "omega=1"], "got 'omega'"),
 ]
 
