@@ -241,12 +241,32 @@ class PieceTerms(NamedTuple):
     tip_wrench: jax.Array
 
 
-def piece_terms(arm: Arm, q, qd) -> PieceTerms:
-    """:class:`PieceTerms` of ``arm`` at ``(q, qd)``: O(N K)."""
+def state_kinematics(arm: Arm, q, qd=None):
+    """``(local, frames)``: the pieces' local kinematics and the chain of frames at
+    ``(q, qd)`` (``qd=None``: poses only), what :func:`piece_terms` and
+    :func:`gravity_and_tip_forces` read."""
+    q = check_strain(arm, q)
+    qd = None if qd is None else check_strain(arm, qd, "qd")
+    local = local_kinematics(arm, q, qd)
+    return local, chain(local)
+
+
+def gravity_and_tip_forces(arm: Arm, local, frames) -> jax.Array:
+    """``Q_g(q) + Q_tip(q)`` (6N,): the generalised forces of the weight net of buoyancy
+    and of the tip load, from the kinematics at ``q`` (:func:`state_kinematics`; its
+    rates are not read)."""
+    R = local.R[..., :-1]
+    g = pw.matvec_t(R, pw.matvec_t(frames.RG, (arm.net_weight_density * arm.gravity_base)[:, None]))
+    W = pw.vector_factor(point_weights(arm)) * pw.vstack(jnp.zeros_like(g), g)
+    return _generalised_forces(arm, local, frames, W).reshape(-1)
+
+
+def piece_terms(arm: Arm, q, qd, kinematics=None) -> PieceTerms:
+    """:class:`PieceTerms` of ``arm`` at ``(q, qd)``: O(N K). ``kinematics``: the
+    :func:`state_kinematics` at ``(q, qd)`` when already formed."""
     q, qd = check_strain(arm, q), check_strain(arm, qd, "qd")
     warn_if_float32(q)
-    local = local_kinematics(arm, q, qd)
-    frames = chain(local)
+    local, frames = state_kinematics(arm, q, qd) if kinematics is None else kinematics
     own, wrench = _piece_wrenches(local, frames, _point_wrenches(arm, local, frames))
     force = (own + _elastic_viscous(arm, q, qd).reshape(arm.num_pieces, 6))[..., None]
     Is, ZC, D = (a[..., 0] for a in _base_frame_inertias(arm, local, frames))

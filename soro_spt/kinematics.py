@@ -46,7 +46,7 @@ def check_strain(arm: Arm, q, name: str = "q") -> jax.Array:
 
 
 # ---------------------------------------------------------------------------
-# Fast path: body-frame kinematics, component-major layout (see _fused)
+# Fast path: body-frame kinematics, component-major layout (see pointwise)
 # ---------------------------------------------------------------------------
 
 

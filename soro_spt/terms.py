@@ -4,9 +4,10 @@ A :class:`ModelTerms` holds an :class:`~soro_spt.Arm` and a state ``(q, qd)`` an
 computes, on first request and once per trace, the quantities controllers use:
 ``(M, s)``, the mass matrix alone, the gravity/buoyancy/tip-load force, the
 accelerations under a given torque and the torque that gives given accelerations.
-All but the gravity term come from one set of per-piece terms of the
-articulated-body recursion (:func:`~soro_spt.dynamics.piece_terms`), so none of
-them needs LAPACK and each state's kinematics is evaluated once.
+All of them come from one evaluation of the kinematics (the pieces' local
+kinematics and the chain of frames): the mass matrix, ``s`` and the recursion's
+quantities through its per-piece terms (:func:`~soro_spt.dynamics.piece_terms`),
+the gravity term directly; none needs LAPACK.
 Sharing one object between the plant and a controller that uses the exact model
 means the model is evaluated once per state. It is a plain Python object, created
 inside traced code; it is never carried across a ``jit``/``scan`` boundary.
@@ -15,10 +16,9 @@ inside traced code; it is never carried across a ``jit``/``scan`` boundary.
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 
-from .arm import Arm, rest_strain
-from .dynamics import mass_from_pieces, noncontrol_forces, piece_terms
+from .arm import Arm
+from .dynamics import gravity_and_tip_forces, mass_from_pieces, piece_terms, state_kinematics
 from .forward_inverse import accelerations_of, bias_forces, forces_for
 
 __all__ = ["ModelTerms"]
@@ -31,15 +31,29 @@ class ModelTerms:
         self.arm, self.q, self.qd = arm, q, qd
         self._cache = {}
 
+    def copy(self) -> "ModelTerms":
+        """A copy that starts from what is computed so far and keeps what it computes
+        to itself: for a ``lax.cond`` branch, whose traced values must not reach the
+        caller through the shared cache."""
+        out = ModelTerms(self.arm, self.q, self.qd)
+        out._cache = dict(self._cache)
+        return out
+
     def _get(self, name, compute):
         if name not in self._cache:
             self._cache[name] = compute()
         return self._cache[name]
 
+    def kinematics(self):
+        """The pieces' local kinematics and the chain of frames at this state
+        (:func:`~soro_spt.dynamics.state_kinematics`): everything below comes from them."""
+        return self._get("kinematics", lambda: state_kinematics(self.arm, self.q, self.qd))
+
     def pieces(self):
         """The per-piece terms of the articulated-body recursion at this state
-        (:func:`~soro_spt.dynamics.piece_terms`): everything below comes from them."""
-        return self._get("pieces", lambda: piece_terms(self.arm, self.q, self.qd))
+        (:func:`~soro_spt.dynamics.piece_terms`)."""
+        return self._get("pieces", lambda: piece_terms(self.arm, self.q, self.qd,
+                                                       self.kinematics()))
 
     def mass_and_forces(self) -> tuple[jax.Array, jax.Array]:
         """``(M(q), s(q, qd))``, ``s`` all non-control generalised forces."""
@@ -59,12 +73,10 @@ class ModelTerms:
         return self._get("M", lambda: mass_from_pieces(self.pieces()))
 
     def gravity_and_tip(self) -> jax.Array:
-        """``Q_g(q) + Q_tip(q) = s(q, 0) + K (q - q*)`` (gravity, buoyancy and tip load)."""
-        def compute():
-            zero = jnp.zeros_like(self.q)
-            return (noncontrol_forces(self.arm, self.q, zero)
-                    + self.arm.stiffness * (self.q - rest_strain(self.arm)))
-        return self._get("gravity_and_tip", compute)
+        """``Q_g(q) + Q_tip(q) = s(q, 0) + K (q - q*)`` (gravity, buoyancy and tip load),
+        from this state's kinematics (:func:`~soro_spt.dynamics.gravity_and_tip_forces`)."""
+        return self._get("gravity_and_tip",
+                         lambda: gravity_and_tip_forces(self.arm, *self.kinematics()))
 
     def accelerations(self, u) -> jax.Array:
         """``qdd = M^{-1} (s + u)`` by the articulated-body recursion (no ``M``, no LAPACK)."""

@@ -170,8 +170,9 @@ def test_inverse_dynamics_derivatives_equal_those_of_the_matrix_form(state):
 
 def test_model_terms_equal_the_matrix_form():
     """``ModelTerms`` serves ``M``, ``s``, the accelerations and the inverse dynamics from one
-    set of per-piece terms: they equal ``mass_matrix``, ``mass_and_forces``, the Cholesky
-    solve and ``M a - s`` with ``M`` assembled."""
+    set of per-piece terms, and the gravity and tip-load force from the same kinematics:
+    they equal ``mass_matrix``, ``mass_and_forces``, the Cholesky solve, ``M a - s`` with
+    ``M`` assembled and ``s(q, 0) + K (q - q*)``."""
     arm = _arm(3, 3)
     q, qd = bent_state(arm, 2.5, seed=6)
     a = jnp.linspace(-2.0, 3.0, arm.dof)
@@ -181,10 +182,13 @@ def test_model_terms_equal_the_matrix_form():
         terms = ss.ModelTerms(arm, q, qd)
         u = terms.inverse_dynamics(a)
         M, s = ss.mass_and_forces(arm, q, qd)
+        static = (ss.noncontrol_forces(arm, q, jnp.zeros_like(qd))
+                  + arm.stiffness * (q - ss.rest_strain(arm)))
         return (terms.mass_matrix(), terms.s, u, terms.accelerations(u), ss.mass_matrix(arm, q),
-                M, s, M @ a - s, solve_mass(M, s + u))
+                M, s, M @ a - s, solve_mass(M, s + u), terms.gravity_and_tip(), static)
 
-    Mt, st, ut, at, M0, M, s, u, a_matrix = both(q, qd, a)
+    Mt, st, ut, at, M0, M, s, u, a_matrix, gt, g = both(q, qd, a)
+    assert _rel(gt, g) <= 1e-13 and float(jnp.abs(g).max()) > 1.0
     assert _rel(Mt, M0) <= 1e-15 and _rel(Mt, M) <= 1e-15
     assert _rel(st, s) <= 1e-13
     assert _rel(ut, u) <= 1e-13

@@ -44,7 +44,7 @@ class Probe(S.Controller):
 def test_a_new_controller_runs_unchanged_and_sees_the_true_state_by_default():
     sol = S.simulate(ARM, Probe(), REF, t1=0.2, h_fast=0.01, slow_every=2)
     assert int(sol.status) == 0
-    np.testing.assert_array_equal(sol.records["q"][:-1], sol.q[:-1])
+    np.testing.assert_array_equal(sol.records["q"], sol.q[:-1])  # one record per sample
     # Its law is PD with Kd = 1: the same closed loop as the library's PDController.
     pd = S.simulate(ARM, S.PDController(5.0, 1.0), REF, t1=0.2, h_fast=0.01, slow_every=2)
     np.testing.assert_allclose(sol.q, pd.q, rtol=0, atol=1e-12)
@@ -53,7 +53,7 @@ def test_a_new_controller_runs_unchanged_and_sees_the_true_state_by_default():
 def test_delay_shows_the_state_whole_periods_old():
     d = 3
     sol = S.simulate(ARM, Probe(), REF, t1=0.2, h_fast=0.01, slow_every=2, delay=d * 0.01)
-    seen, true = np.asarray(sol.records["q"][:-1]), np.asarray(sol.q[:-1])
+    seen, true = np.asarray(sol.records["q"]), np.asarray(sol.q[:-1])
     np.testing.assert_array_equal(seen[d:], true[:-d])
     np.testing.assert_array_equal(seen[:d], np.repeat(true[:1], d, 0))  # the initial state
 
@@ -76,8 +76,8 @@ def test_noise_is_seeded_gaussian_and_vmaps_over_keys():
     np.testing.assert_array_equal(sols.q[0], sols.q[1])  # and within a batch
     assert np.abs(np.asarray(sols.q[2] - sols.q[3])).max() > 0  # different keys differ
     assert np.abs(np.asarray(sols.q[0] - sols.q[2])).max() > 0
-    n_q = np.asarray(sols.records["q"][0, :-1] - sols.q[0, :-1])
-    n_qd = np.asarray(sols.records["qd"][0, :-1] - sols.qd[0, :-1])
+    n_q = np.asarray(sols.records["q"][0] - sols.q[0, :-1])
+    n_qd = np.asarray(sols.records["qd"][0] - sols.qd[0, :-1])
     # 40 samples x 12 strains: mean within 4 sigma / sqrt(480), std within 15 %.
     for noise, s in ((n_q, std), (n_qd, 2 * std)):
         assert abs(noise.mean()) < 4 * s / np.sqrt(noise.size)

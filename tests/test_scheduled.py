@@ -132,7 +132,7 @@ def test_follows_the_path_and_sigma_decreases_after_the_ramp():
     e0 = np.max(np.abs(q0 - np.asarray(REF.q)))
     assert np.max(lag[ts <= RAMP]) < 0.5 * e0, (lag.max(), e0)
     V = np.asarray(sol.Sigma)
-    after = V[ts >= RAMP]
+    after = V[np.asarray(sol.sample_times) >= RAMP]
     assert np.all(np.diff(after) <= 2e-6 * after[:-1] + 1e-12), np.diff(after).max()
     assert V[-1] < 1e-3 * V[0]
     assert float(S.final_error(sol, REF)) < 1e-2 * e0

@@ -108,7 +108,8 @@ def test_decomposed_tracks_full_and_records(runs):
     n = 50
     assert full.ts.shape == (n + 1,) and full.q.shape == (n + 1, 18) and full.u.shape == (n, 18)
     np.testing.assert_allclose(full.ts[1:] - full.ts[:-1], H, rtol=1e-12)
-    assert full.V2.shape == full.V3.shape == full.Sigma.shape == full.eps.shape == (n + 1,)
+    assert full.V2.shape == full.V3.shape == full.Sigma.shape == full.eps.shape == (n,)
+    np.testing.assert_array_equal(full.sample_times, full.ts[:-1])
     np.testing.assert_allclose(full.Sigma, 0.5 * full.V2 + 0.5 * full.V3, rtol=1e-12)
     assert float(full.Sigma[-1]) < 0.2 * float(full.Sigma[0])
     assert full.stats["num_steps"] == n and full.stats["num_periods"] == n

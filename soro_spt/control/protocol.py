@@ -7,7 +7,11 @@ calls, at two rates (a fast period ``h_f`` and a slow period ``h_s = m h_f``):
 - ``init(terms, t, q, qd, ref) -> held``: the held pytree before the first sample
   (its structure and shapes; values are replaced at the first sample);
 - ``sample_slow(terms, t, q, qd, ref, held) -> held``: at every slow instant
-  (default: nothing; single-rate controllers act at the fast rate only);
+  (default: nothing; single-rate controllers act at the fast rate only). The
+  class attribute ``slow_terms`` names the :class:`~soro_spt.terms.ModelTerms`
+  methods it reads (e.g. ``("mass_and_forces",)``): the simulator forms them once
+  for both layers at a slow instant (a term it does not name is formed again for
+  the slow layer: correct, only slower);
 - ``sample_fast(terms, t, q, qd, ref, held) -> held``: at every fast instant
   (after ``sample_slow`` when both tick);
 - ``torque(terms, q, qd, held) -> u``: the law between samples, re-formed from the
@@ -32,6 +36,7 @@ for the other.
 from __future__ import annotations
 
 import abc
+from typing import ClassVar
 
 import equinox as eqx
 
@@ -42,6 +47,15 @@ __all__ = ["Controller"]
 
 class Controller(eqx.Module):
     """Base class of sampled controllers (module docstring)."""
+
+    #: The ``ModelTerms`` methods :meth:`sample_slow` reads (formed before it, shared
+    #: with the fast layer's sample at the same instant).
+    slow_terms: ClassVar[tuple[str, ...]] = ()
+
+    @property
+    def has_slow_layer(self) -> bool:
+        """Whether :meth:`sample_slow` does anything (it is overridden)."""
+        return type(self).sample_slow is not Controller.sample_slow
 
     @abc.abstractmethod
     def check(self, arm) -> None:

@@ -123,6 +123,8 @@ class RobustStrainRegulator(Controller):
     feedforward_rate: str = eqx.field(static=True, default="fast")
     coupled: bool = eqx.field(static=True, default=True)
 
+    slow_terms = ("mass_matrix", "gravity_and_tip")
+
     def __check_init__(self):
         if not isinstance(self.partition, Partition):
             raise ValueError(f"RobustStrainRegulator.partition must be a Partition, got "

@@ -54,6 +54,8 @@ class SPTController(Controller):
     slow: SlowBackstepping = eqx.field(default_factory=SlowBackstepping)
     lam: jax.Array = eqx.field(converter=as_float_array, default=0.5)
 
+    slow_terms = ("mass_and_forces",)
+
     def __check_init__(self):
         if not isinstance(self.partition, Partition):
             raise ValueError(f"SPTController.partition must be a Partition, got "

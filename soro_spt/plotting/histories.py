@@ -61,7 +61,7 @@ def lyapunov_histories(sol, path, *, title="", lam=None, label=None, ylabel=None
     by ``label`` (e.g. the PD function ``V = 1/2 e_dot^T M e_dot + 1/2 e^T (Kp + K) e``)
     and ``ylabel``. A failed run is drawn up to its failure (marked).
     """
-    ts = np.asarray(sol.ts)
+    ts = np.asarray(sol.sample_times)
     fig, ax = figure(figsize=(6.4, 3.9))
     composite = sol.V2 is not None and sol.V3 is not None
     if composite:
@@ -80,7 +80,7 @@ def lyapunov_histories(sol, path, *, title="", lam=None, label=None, ylabel=None
             ax.semilogy(ts[keep], positive(v)[keep], label=lab)
     if failed is not None:
         mark_failure(ax, failed)
-    ax.set_xlim(ts[0], ts[-1])  # the whole horizon, also after a failure
+    ax.set_xlim(ts[0], float(np.asarray(sol.ts)[-1]))  # the whole horizon, failed or not
     ax.set_xlabel("t (s)")
     ax.set_ylabel(ylabel, fontsize=9)
     ax.legend(fontsize=8)

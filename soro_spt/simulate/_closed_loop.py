@@ -8,10 +8,9 @@ import jax
 import jax.numpy as jnp
 
 from ..partition import merge, split
-from ..terms import ModelTerms
 from ._integrate import advance, all_finite, next_dt
 from ._plant import block_row_field, full_field
-from ._schedule import Sample, Sensor, output, sample
+from ._schedule import Sample, Sensor, output, sample, sample_slow_if
 from ._settings import Settings
 from ._solution import NONFINITE, SUCCESS, Failure, Solution
 
@@ -49,6 +48,8 @@ def run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, cfg: Se
     def fast_period(carry, j, k):
         y, held, past, dt, fail = carry
         at, past = point(k * m + j, y, past)
+        if not decomposed:  # the slow layer first, when its rate ticks
+            held = sample_slow_if(controller, at, held, j == 0)
         held = sample(controller, at, held, "fast")
         u = output(controller, at, held, torque_hold, u_max)
         records = controller.diagnostics(at.terms, at.q, at.qd, at.ref, held)
@@ -70,9 +71,9 @@ def run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, cfg: Se
 
     def slow_period(carry, k):
         y, held, past, dt, dt_slow, fail = carry
-        at, _ = point(k * m, y, past)  # the same reading as the first fast sample's
-        held = sample(controller, at, held, "slow")
-        if decomposed:  # what the slow thread holds over the whole slow period
+        if decomposed:  # the slow layer, and what the slow thread holds over the period
+            at, _ = point(k * m, y, past)  # the same reading as the first fast sample's
+            held = sample(controller, at, held, "slow")
             held_tick = sample(controller, at, held, "fast")
             u_tick = output(controller, at, held_tick, torque_hold, u_max)
         (y1, held, past, dt, fail), out = jax.lax.scan(
@@ -102,13 +103,9 @@ def run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, cfg: Se
     flatten = lambda v: v.reshape((n,) + v.shape[2:])  # noqa: E731
     slow_steps = out.pop("num_slow_steps", None)
     out = jax.tree_util.tree_map(flatten, out)
-    tT = n * h
-    last_terms = ModelTerms(ctrl_arm, *yT)
-    last = dict(q=yT[0], qd=yT[1],
-                records=controller.diagnostics(last_terms, *yT, reference(tT), heldT))
-    cat = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]], 0),
-                                 dict(q=out["q"], qd=out["qd"], records=out["records"]), last)
-    return Solution(ts=h * jnp.arange(n + 1, dtype=q0.dtype), q=cat["q"], qd=cat["qd"],
-                    u=out["u"], records=cat["records"], num_steps=out["num_steps"],
+    cat = lambda a, b: jnp.concatenate([a, b[None]], 0)  # noqa: E731
+    return Solution(ts=h * jnp.arange(n + 1, dtype=q0.dtype), q=cat(out["q"], yT[0]),
+                    qd=cat(out["qd"], yT[1]), u=out["u"], records=out["records"],
+                    num_steps=out["num_steps"],
                     num_slow_steps=slow_steps, status=fail.status, failure_time=fail.time,
                     failure_q=fail.q, failure_qd=fail.qd, held=heldT)

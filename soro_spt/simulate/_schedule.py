@@ -2,18 +2,21 @@ r"""What the controller sees and when it decides: the sampling schedule.
 
 At every fast instant ``k h_f`` the sensor reads the plant's state (``delay`` fast
 periods old, with seeded noise if any) and the controller samples its fast layer;
-at every slow instant ``k m h_f`` it samples its slow layer first. A layer is
-evaluated only when its rate ticks: nothing is computed and discarded.
+at every slow instant ``k m h_f`` it samples its slow layer first, in the same fast
+period (a ``lax.cond`` on the period's index), so that both layers read one
+evaluation of the model (the terms the controller names in ``slow_terms``). A
+layer is evaluated only when its rate ticks: nothing is computed and discarded.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from ..terms import ModelTerms
 from ._plant import saturate
 
-__all__ = ["Sensor", "Sample", "sample", "output"]
+__all__ = ["Sensor", "Sample", "sample", "sample_slow_if", "output"]
 
 
 class Sensor:
@@ -49,11 +52,30 @@ class Sample:
     def args(self):
         return self.terms, self.t, self.q, self.qd, self.ref
 
+    def copy(self) -> "Sample":
+        """The same sample with a copy of its terms (:meth:`ModelTerms.copy`)."""
+        out = object.__new__(Sample)
+        out.t, out.ref, out.q, out.qd = self.t, self.ref, self.q, self.qd
+        out.terms = self.terms.copy()
+        return out
+
 
 def sample(controller, point: Sample, held, layer: str):
     """The controller's decisions at ``point`` for ``layer`` ("slow" or "fast")."""
     step = controller.sample_slow if layer == "slow" else controller.sample_fast
     return step(*point.args(), held)
+
+
+def sample_slow_if(controller, point: Sample, held, tick):
+    """The slow layer's sample where ``tick`` (a traced bool: the period starts a slow
+    one), else ``held``; the terms the controller names in ``slow_terms`` are formed
+    first, outside the branch, and shared with the fast layer's sample."""
+    if not controller.has_slow_layer:
+        return held
+    for name in controller.slow_terms:
+        getattr(point.terms, name)()
+    inside = point.copy()
+    return jax.lax.cond(tick, lambda h: sample(controller, inside, h, "slow"), lambda h: h, held)
 
 
 def output(controller, point: Sample, held, torque_hold: bool, u_max):

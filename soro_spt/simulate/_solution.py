@@ -31,8 +31,9 @@ class Solution(eqx.Module):
     - ``u`` ``(n, 6N)``: the generalised force applied over each period (torque hold:
       the held value; otherwise the value re-formed at the period's start), after
       saturation.
-    - ``records``: the controller's diagnostics at the samples, name -> ``(n+1,)``
-      (SPT: ``V2``, ``V3``, ``Sigma``, ``eps``; PD: ``Sigma``), also as attributes.
+    - ``records``: the controller's diagnostics at its ``n`` fast samples (what it
+      computed there: at ``sample_times``, like ``u``), name -> ``(n,)`` (SPT: ``V2``,
+      ``V3``, ``Sigma``, ``eps``; PD: ``Sigma``), also as attributes.
     - ``num_steps`` ``(n,)``: integrator steps (accepted + rejected) per period;
       ``num_slow_steps`` ``(n_slow,)`` for the decomposed plant's slow solves.
     - ``held``: the controller's held pytree at the end (pass it as ``held0`` to continue
@@ -54,6 +55,12 @@ class Solution(eqx.Module):
     records: dict = eqx.field(default_factory=dict)
     num_slow_steps: jax.Array | None = None
     held: object = None
+
+    @property
+    def sample_times(self) -> jax.Array:
+        """``(n,)``: the controller's fast sample instants ``ts[:-1]`` (of ``u`` and
+        ``records``)."""
+        return self.ts[..., :-1]
 
     @property
     def ok(self) -> jax.Array:
