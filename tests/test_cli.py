@@ -14,7 +14,7 @@ import warnings
 import numpy as np
 import pytest
 
-from benchmarks import bench_regulation
+from benchmarks import bench_compile, bench_regulation
 from experiments import cli, five_axis, records, robust_box, sweep_gains, tune_gains, two_axis
 from soro_spt import precision
 
@@ -51,6 +51,8 @@ BAD = [
     (tune_gains, ["--tune", "ki"], "--tune"),
     (tune_gains, NAN_STRAIN, "--strain"),
     (bench_regulation, ["--repeat", "0"], "--repeat"),
+    (bench_compile, ["--pieces", "1"], "--pieces must be >= 2"),
+    (bench_compile, ["--cases", "lqr"], "--cases"),
     (robust_box, ["--gain", "shape_from=bogus"], "shape_from must be one of"),
     (robust_box, ["--gain", "foo=1"], "got 'foo'"),
     (robust_box, ["--gain", "omega=fast"], "omega must be a number"),
@@ -145,8 +147,8 @@ def test_help_imports_no_jax():
     code = """
 import sys
 from experiments import two_axis, five_axis, sweep_gains, tune_gains
-from benchmarks import bench_regulation
-for m in (two_axis, five_axis, sweep_gains, tune_gains, bench_regulation):
+from benchmarks import bench_compile, bench_regulation
+for m in (two_axis, five_axis, sweep_gains, tune_gains, bench_regulation, bench_compile):
     try:
         m.main(["--help"])
     except SystemExit as e:
