@@ -40,6 +40,50 @@ class Probe(S.Controller):
         return dict(q=q, qd=qd)
 
 
+class SlowProbe(Probe):
+    """The probe with a slow layer: it holds the time and ``tr M`` of its last slow sample
+    (its torque ignores them)."""
+
+    def init(self, terms, t, q, qd, ref):
+        return ref[0], jnp.asarray(-1.0, q.dtype), jnp.zeros((), q.dtype)
+
+    def sample_slow(self, terms, t, q, qd, ref, held):
+        return held[0], jnp.asarray(t, q.dtype), jnp.trace(terms.mass_matrix())
+
+    def sample_fast(self, terms, t, q, qd, ref, held):
+        return (ref[0],) + held[1:]
+
+    def torque(self, terms, q, qd, held):
+        return super().torque(terms, q, qd, held[0])
+
+    def diagnostics(self, terms, q, qd, ref, held):
+        return dict(t_slow=held[1], trace_slow=held[2], trace=jnp.trace(terms.mass_matrix()))
+
+
+class SharedSlowProbe(SlowProbe):
+    slow_terms = ("mass_matrix",)  # formed once for both layers at a slow instant
+
+
+def test_a_slow_layer_samples_at_slow_instants_only_and_reads_the_same_model():
+    """A new two-rate controller: its slow layer runs at the slow instants only (the
+    held time), before the fast layer, on the same state; declaring what it reads
+    (``slow_terms``: shared with the fast layer) or not (formed again inside its branch)
+    gives the same run."""
+    m = 3
+    kw = dict(t1=0.12, h_fast=0.01, slow_every=m, hold="torque")
+    runs = [S.simulate(ARM, c(), REF, **kw) for c in (SlowProbe, SharedSlowProbe)]
+    k = np.arange(12)
+    for sol in runs:
+        assert int(sol.status) == 0 and sol.records["t_slow"].shape == (12,)
+        np.testing.assert_allclose(sol.records["t_slow"], 0.01 * m * (k // m), rtol=0, atol=1e-15)
+        trace = np.asarray(sol.records["trace"])
+        assert np.ptp(trace) > 0  # the state, hence M, moves between slow instants
+        np.testing.assert_allclose(sol.records["trace_slow"], trace[(k // m) * m], rtol=1e-14)
+    np.testing.assert_array_equal(runs[0].q, runs[1].q)
+    np.testing.assert_allclose(runs[0].records["trace_slow"], runs[1].records["trace_slow"],
+                               rtol=1e-14)
+
+
 @pytest.mark.slow
 def test_a_new_controller_runs_unchanged_and_sees_the_true_state_by_default():
     sol = S.simulate(ARM, Probe(), REF, t1=0.2, h_fast=0.01, slow_every=2)
