@@ -49,7 +49,7 @@ QUICK = dict(values=5, t1=4.0)
 #: The experiments' settling rule (experiments.records).
 BAND, MIN_DWELL = records.SETTLING_BAND, records.SETTLING_MIN_DWELL
 QUICK_COST = ("5 values per parameter (-20, -10, 0, +10, +20 %%) and the 16 corners, 4 s "
-              "simulated instead of 20 s (3.7 min on a quiet 2-core CPU from an empty "
+              "simulated instead of 20 s (2.8 min on the 2-core CPU from an empty "
               "compilation cache, four controllers, each a compiled batched loop); a re-run "
               "loads finished chunks from --out")
 
