@@ -9,9 +9,11 @@ calls, at two rates (a fast period ``h_f`` and a slow period ``h_s = m h_f``):
 - ``sample_slow(terms, t, q, qd, ref, held) -> held``: at every slow instant
   (default: nothing; single-rate controllers act at the fast rate only). The
   class attribute ``slow_terms`` names the :class:`~soro_spt.terms.ModelTerms`
-  methods it reads (e.g. ``("mass_and_forces",)``): the simulator forms them once
-  for both layers at a slow instant (a term it does not name is formed again for
-  the slow layer: correct, only slower);
+  methods it shares with the fast layer (e.g. ``("mass_matrix",)``): the simulator
+  forms them before the slow layer's branch, at every fast sample, so name only
+  terms the fast layer reads too. Any other term the slow layer reads is formed
+  inside its branch, from what is already formed (e.g. ``s`` from the shared
+  per-piece terms): at slow instants only;
 - ``sample_fast(terms, t, q, qd, ref, held) -> held``: at every fast instant
   (after ``sample_slow`` when both tick);
 - ``torque(terms, q, qd, held) -> u``: the law between samples, re-formed from the
@@ -48,8 +50,8 @@ __all__ = ["Controller"]
 class Controller(eqx.Module):
     """Base class of sampled controllers (module docstring)."""
 
-    #: The ``ModelTerms`` methods :meth:`sample_slow` reads (formed before it, shared
-    #: with the fast layer's sample at the same instant).
+    #: The ``ModelTerms`` methods :meth:`sample_slow` shares with the fast layer's sample
+    #: at the same instant (formed before its branch, at every fast sample).
     slow_terms: ClassVar[tuple[str, ...]] = ()
 
     @property

@@ -54,7 +54,9 @@ class SPTController(Controller):
     slow: SlowBackstepping = eqx.field(default_factory=SlowBackstepping)
     lam: jax.Array = eqx.field(converter=as_float_array, default=0.5)
 
-    slow_terms = ("mass_and_forces",)
+    #: ``M`` is shared with the fast layer's sample; ``s``, read by the slow layer only,
+    #: is formed inside its branch (from the shared per-piece terms).
+    slow_terms = ("mass_matrix",)
 
     def __check_init__(self):
         if not isinstance(self.partition, Partition):
