@@ -23,6 +23,8 @@ strain) and returns a :class:`soro_spt.control.Controller` for its arm:
 
 from __future__ import annotations
 
+import math
+
 __all__ = ["CONTROLLERS", "GAINS", "INITIAL_GAINS", "ROBUST_DEFAULTS", "check_gains", "make"]
 
 #: The robust regulator's default gains (docs/controllers.md, "A robust two-rate strain regulator").
@@ -84,6 +86,12 @@ def _robust(config, partition, model=None, **gains):
 CONTROLLERS = {"spt": _spt, "pd": _pd, "ct": _ct, "robust": _robust}
 
 
+#: The range of each numeric gain (:func:`check_gains`): the controllers' own checks,
+#: made before compiling, also for gains that a traced member would get.
+RANGES = {"kp": "> 0", "kd": "> 0", "tau": "> 0", "fast_tau": "> 0", "omega": "> 0",
+          "zeta": ">= 0", "gravity_margin": ">= 0", "ki": ">= 0", "ki_fast": ">= 0",
+          "ki_slow": ">= 0"}
+
 #: The gains (keyword arguments of :func:`make`) each controller takes.
 GAINS = {"spt": ("kp", "kd", "tau"), "pd": ("kp", "kd"), "ct": ("kp", "kd", "tau", "fast_tau"),
          "robust": (*ROBUST_DEFAULTS, "ki_fast", "ki_slow", "feedforward_rate", "damping",
@@ -118,6 +126,12 @@ def check_gains(name: str, gains: dict) -> None:
     if name == "robust" and not (isinstance(ramp, (int, float)) and ramp >= 0):
         raise ValueError(f"the robust controller's ramp must be a duration >= 0 s (0: no "
                          f"path), got {ramp!r}")
+    for key, value in gains.items():  # gains given as numbers (a traced member's are not)
+        bound = RANGES.get(key)
+        if bound and isinstance(value, (int, float)) and not isinstance(value, bool):
+            if not (math.isfinite(value) and (value > 0 if bound == "> 0" else value >= 0)):
+                raise ValueError(f"the {name} controller's {key} must be a finite number "
+                                 f"{bound}, got {value!r}")
 
 
 def make(name: str, config: dict, partition, *, model=None, **gains):

@@ -57,6 +57,11 @@ BAD = [
     (robust_box, ["--gain", "foo=1"], "got 'foo'"),
     (robust_box, ["--gain", "omega=fast"], "omega must be a number"),
     (robust_box, ["--gain", "ramp=-1"], "ramp must be a duration >= 0 s"),
+    (robust_box, ["--gain", "omega=-1"], "omega must be a finite number > 0"),
+    (robust_box, ["--gain", "zeta=-1"], "zeta must be a finite number >= 0"),
+    (robust_box, ["--gain", "ki_fast=-1"], "ki_fast must be a finite number >= 0"),
+    (robust_box, ["--gain", "gravity_margin=-0.5"], "gravity_margin must be a finite number"),
+    (robust_box, ["--controller", "spt", "--gain", "tau=0"], "tau must be a finite number > 0"),
     (robust_box, ["--controller", "spt", "--gain", "omega=1"], "got 'omega'"),
 ]
 

@@ -221,6 +221,12 @@ def test_bad_arguments():
         RobustStrainRegulator(PART, kp=jnp.ones(12))
     with pytest.raises(ValueError, match="partition"):
         RobustStrainRegulator((0, 1), kp=1.0)
+    # The design parameters of shaped are checked before anything is compiled.
+    for bad, match in ((dict(omega=-6.0), "omega must be a finite number > 0"),
+                       (dict(zeta=-1.0), "zeta must be a finite number >= 0"),
+                       (dict(gravity_margin=float("nan")), "gravity_margin")):
+        with pytest.raises(ValueError, match=match):
+            RobustStrainRegulator.shaped(PART, ARM, REF.q, **bad)
 
 
 @pytest.mark.slow

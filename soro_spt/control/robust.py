@@ -28,8 +28,9 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from ..arm import Arm, as_float_array, rest_strain
+from ..arm import Arm, as_float_array, concrete, rest_strain
 from ..dynamics import mass_matrix
 from ..partition import Partition, merge, split
 from ..terms import ModelTerms
@@ -83,6 +84,21 @@ def _abs_symmetric(A):
     """``|A| = V |Lambda| V^T`` of the symmetric part of ``A``."""
     lam, V = jnp.linalg.eigh(0.5 * (A + A.T))
     return (V * jnp.abs(lam)) @ V.T
+
+
+def _check_design(**values):
+    """``ValueError`` unless each concrete design parameter is a finite scalar in range
+    (``omega > 0``: ``Kp`` positive definite; ``zeta``, ``gravity_margin >= 0``: damping
+    and stiffness not lowered). Traced ones are the caller's to check."""
+    for name, value in values.items():
+        v = concrete(value)
+        if v is None:
+            continue
+        ok = v.shape == () and np.isfinite(v) and (v > 0 if name == "omega" else v >= 0)
+        if not ok:
+            bound = "> 0" if name == "omega" else ">= 0"
+            raise ValueError(f"RobustStrainRegulator.shaped: {name} must be a finite number "
+                             f"{bound}, got {v if v.shape else float(v)}")
 
 
 @eqx.filter_jit
@@ -164,6 +180,7 @@ class RobustStrainRegulator(Controller):
 
         Traceable: under ``eqx.filter_vmap`` over models each member gets its own gains.
         """
+        _check_design(omega=omega, zeta=zeta, gravity_margin=gravity_margin)
         q_d = as_float_array(q_d)
         q_from = None if q_from is None else as_float_array(q_from)
         M, abs_dG = shaping_terms(model, q_d, q_from)
