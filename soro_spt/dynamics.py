@@ -52,13 +52,18 @@ def point_weights(arm: Arm):
     return arm.lengths[:, None] * gauss_legendre(arm.quadrature_points)[1]
 
 
+def _point_gravity(arm: Arm, R, frames):
+    """The weight net of buoyancy per unit length in each point's body frame, (N, 3, K)."""
+    return pw.matvec_t(R, pw.matvec_t(frames.RG, (arm.net_weight_density * arm.gravity_base)[:, None]))
+
+
 def _point_wrenches(arm: Arm, local, frames):
     """Weighted body wrench at every point, ``w (f_ext - Ma etad + ad_eta^T Ma eta)``, (N, 6, K)."""
     R, p, u, ud = (a[..., :-1] for a in (local.R, local.p, local.u, local.ud))
     y = pw.twist_to_child(R, p, frames.eta_b)
     eta = y + u
     etad = pw.twist_to_child(R, p, frames.etad_b) + pw.bracket(y, u) + ud
-    gravity = pw.matvec_t(R, pw.matvec_t(frames.RG, (arm.net_weight_density * arm.gravity_base)[:, None]))
+    gravity = _point_gravity(arm, R, frames)
     v = eta[..., 3:, :]
     n2 = pw.dot(v, v)
     pos = n2 > 0
@@ -255,8 +260,7 @@ def gravity_and_tip_forces(arm: Arm, local, frames) -> jax.Array:
     """``Q_g(q) + Q_tip(q)`` (6N,): the generalised forces of the weight net of buoyancy
     and of the tip load, from the kinematics at ``q`` (:func:`state_kinematics`; its
     rates are not read)."""
-    R = local.R[..., :-1]
-    g = pw.matvec_t(R, pw.matvec_t(frames.RG, (arm.net_weight_density * arm.gravity_base)[:, None]))
+    g = _point_gravity(arm, local.R[..., :-1], frames)
     W = pw.vector_factor(point_weights(arm)) * pw.vstack(jnp.zeros_like(g), g)
     return _generalised_forces(arm, local, frames, W).reshape(-1)
 
