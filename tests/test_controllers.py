@@ -222,9 +222,10 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="partition"):
         RobustStrainRegulator((0, 1), kp=1.0)
     # The design parameters of shaped are checked before anything is compiled.
-    for bad, match in ((dict(omega=-6.0), "omega must be a finite number > 0"),
-                       (dict(zeta=-1.0), "zeta must be a finite number >= 0"),
-                       (dict(gravity_margin=float("nan")), "gravity_margin")):
+    for bad, match in ((dict(omega=-6.0), r"omega must be positive definite \(every entry > 0\)"),
+                       (dict(zeta=-1.0), r"zeta must be positive semi-definite \(every entry >= 0\)"),
+                       (dict(gravity_margin=float("nan")), "gravity_margin must be finite"),
+                       (dict(omega=jnp.ones(2)), "omega must be a scalar")):
         with pytest.raises(ValueError, match=match):
             RobustStrainRegulator.shaped(PART, ARM, REF.q, **bad)
 

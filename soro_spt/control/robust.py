@@ -28,9 +28,8 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from ..arm import Arm, as_float_array, concrete, rest_strain
+from ..arm import Arm, as_float_array, rest_strain
 from ..dynamics import mass_matrix
 from ..partition import Partition, merge, split
 from ..terms import ModelTerms
@@ -87,18 +86,15 @@ def _abs_symmetric(A):
 
 
 def _check_design(**values):
-    """``ValueError`` unless each concrete design parameter is a finite scalar in range
-    (``omega > 0``: ``Kp`` positive definite; ``zeta``, ``gravity_margin >= 0``: damping
-    and stiffness not lowered). Traced ones are the caller's to check."""
+    """``ValueError`` unless each design parameter is a scalar, and, when concrete,
+    finite and in range (``omega > 0``: ``Kp`` positive definite; ``zeta``,
+    ``gravity_margin >= 0``: damping and stiffness not lowered)."""
     for name, value in values.items():
-        v = concrete(value)
-        if v is None:
-            continue
-        ok = v.shape == () and np.isfinite(v) and (v > 0 if name == "omega" else v >= 0)
-        if not ok:
-            bound = "> 0" if name == "omega" else ">= 0"
-            raise ValueError(f"RobustStrainRegulator.shaped: {name} must be a finite number "
-                             f"{bound}, got {v if v.shape else float(v)}")
+        v = as_float_array(value)
+        if v.shape != ():
+            raise ValueError(f"RobustStrainRegulator.shaped: {name} must be a scalar, "
+                             f"got shape {v.shape}")
+        check_gain("RobustStrainRegulator.shaped", name, v, semidefinite=name != "omega")
 
 
 @eqx.filter_jit
