@@ -154,6 +154,10 @@ def test_saturation_bounds_the_applied_force():
     sat = S.simulate(ARM, PD, REF, t1=0.2, h_fast=0.01, slow_every=2, hold="torque", u_max=cap)
     assert float(jnp.max(jnp.abs(sat.u))) <= cap * (1 + 1e-12)
     assert float(jnp.max(jnp.abs(sat.q - free.q))) > 1e-6  # it acted
+    # A scalar cap is that cap on every generalised force (and the same program).
+    same = S.simulate(ARM, PD, REF, t1=0.2, h_fast=0.01, slow_every=2, hold="torque",
+                      u_max=jnp.full(12, cap))
+    np.testing.assert_array_equal(same.q, sat.q)
     loose = S.simulate(ARM, PD, REF, t1=0.2, h_fast=0.01, slow_every=2, hold="torque",
                        u_max=jnp.full(12, 10 * peak))
     np.testing.assert_array_equal(loose.q, free.q)

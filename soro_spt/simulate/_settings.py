@@ -167,7 +167,8 @@ def check_model(arm: Arm, model) -> None:
 
 
 def check_u_max(arm: Arm, u_max):
-    """``u_max`` as an array (scalar or ``(6N,)``, > 0), or ``None``."""
+    """``u_max`` (a scalar or ``(6N,)``, > 0) as a ``(6N,)`` array, or ``None`` (a scalar
+    and a vector cap run the same compiled program)."""
     if u_max is None:
         return None
     u = as_float_array(u_max)
@@ -176,4 +177,4 @@ def check_u_max(arm: Arm, u_max):
     v = concrete(u)
     if v is not None and (np.any(np.isnan(v)) or np.any(v <= 0)):
         raise ValueError(f"u_max must be > 0 (per generalised force), got {v.tolist()}")
-    return u
+    return jnp.broadcast_to(u, (arm.dof,))
