@@ -15,7 +15,7 @@ import soro_spt
 from _small_loop import PAPER_GAINS, RUN, setup
 from soro_spt import measures
 from soro_spt.control import FastBackstepping, SlowBackstepping, SPTController
-from soro_spt.tune import DEFAULT_COST_WEIGHTS, tune
+from soro_spt.tune import DEFAULT_COST_WEIGHTS, log_cost, tune
 
 
 def _closed_loop(differentiation="reverse"):
@@ -40,16 +40,18 @@ def test_cost_gradient_matches_central_differences_and_tuning_lowers_it(mode):
     def cost(g):
         return measures.cost(run(g), ref, **DEFAULT_COST_WEIGHTS)
 
-    # One compilation of the gradient serves both checks: tune() records dJ/dgains.
+    # One compilation of the gradient serves both checks: tune() records dJ/dgains. The
+    # differences go through the program tune() compiled for its last iterate's cost
+    # (log_cost: J of exp(theta)), with every argument as tune() passes it (float64
+    # arrays, not weakly typed), so no further closed-loop program is compiled.
     res = tune(cost, PAPER_GAINS, steps=3, learning_rate=0.1, mode=mode)
-    gains = {k: jnp.asarray(v) for k, v in PAPER_GAINS.items()}
-    f = jax.jit(cost)
-    assert res.costs[0] == pytest.approx(float(f(gains)), rel=1e-12)
+    theta = {k: jnp.log(jnp.asarray(v, jnp.float64)) for k, v in PAPER_GAINS.items()}
+    f = jax.jit(log_cost(cost))
+    assert res.costs[0] == pytest.approx(float(f(theta)), rel=1e-12)
     h = 1e-5  # central step in log(gain): truncation O(h^2) ~ 1e-10, round-off ~1e-16/h
-    for k in gains:
-        up = dict(gains, **{k: gains[k] * np.exp(h)})
-        dn = dict(gains, **{k: gains[k] * np.exp(-h)})
-        fd = (f(up) - f(dn)) / (2 * h * gains[k])  # d J / d gain
+    for k in theta:
+        up, dn = dict(theta, **{k: theta[k] + h}), dict(theta, **{k: theta[k] - h})
+        fd = (f(up) - f(dn)) / (2 * h * PAPER_GAINS[k])  # d J / d gain = dJ/dtheta / gain
         np.testing.assert_allclose(res.grads[k][0], fd, rtol=1e-6, err_msg=k)
     assert res.costs[-1] < res.costs[0]
     assert np.all(np.diff(res.costs) < 0)
