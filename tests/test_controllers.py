@@ -236,7 +236,7 @@ def test_path_shaping_bounds_the_bandwidth_at_both_ends():
     start and the target, so ``omega^2 M_path <= 2 omega^2 M(q)`` at either end (the
     feedback's bandwidth at most ``sqrt(2) omega``); shaping at the target alone exceeds
     that bound at a start whose inertia is smaller in some direction."""
-    from soro_spt.control.robust import parallel_sum
+    from soro_spt.control.shaping import parallel_sum
     from soro_spt.dynamics import mass_matrix
 
     q0 = S.rest_strain(ARM)

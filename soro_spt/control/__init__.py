@@ -11,6 +11,7 @@ r"""Strain-regulation controllers under one sampled-controller protocol.
   computed torque with SPT's poles;
 - :mod:`~soro_spt.control.robust`: :class:`RobustStrainRegulator`, two-rate PD+ with
   integral action that keeps the arm's elastic and viscous forces;
+- :mod:`~soro_spt.control.shaping`: the model terms its inertia-shaped gains come from;
 - :mod:`~soro_spt.control.scheduled`: :class:`ScheduledStrainRegulator`, the same law
   along a ramp to the set point, its stiffness scheduled on the ramp's inertia.
 

@@ -30,15 +30,13 @@ import jax
 import jax.numpy as jnp
 
 from ..arm import Arm, as_float_array, rest_strain
-from ..dynamics import mass_matrix
 from ..partition import Partition, merge, split
-from ..terms import ModelTerms
 from .gains import apply_gain, check_gain, check_gain_dim
 from .protocol import Controller
 from .references import tracking_errors
+from .shaping import check_design, shaping_terms
 
-__all__ = ["RobustStrainRegulator", "RobustHeld", "FEEDFORWARD_RATES", "DAMPING", "parallel_sum",
-           "shaping_terms"]
+__all__ = ["RobustStrainRegulator", "RobustHeld", "FEEDFORWARD_RATES", "DAMPING"]
 
 #: Where the slow layer's static feedforward ``K_m (q^d - q*) - G_m(q)`` is formed.
 FEEDFORWARD_RATES = ("fast", "slow")
@@ -70,43 +68,6 @@ class RobustHeld(eqx.Module):
         """The same memory for a run that restarts its clock at 0 after ``t1`` seconds
         (``simulate(..., held0=sol.held.restarted(t1))`` continues ``sol``)."""
         return eqx.tree_at(lambda h: (h.t_f, h.t_s), self, (self.t_f - t1, self.t_s - t1))
-
-
-def parallel_sum(A, B):
-    """``(A^{-1} + B^{-1})^{-1} = A (A + B)^{-1} B`` of SPD matrices (symmetrised): SPD and
-    below both ``A`` and ``B`` in the Loewner order."""
-    P = A @ jnp.linalg.solve(A + B, B)
-    return 0.5 * (P + P.T)
-
-
-def _abs_symmetric(A):
-    """``|A| = V |Lambda| V^T`` of the symmetric part of ``A``."""
-    lam, V = jnp.linalg.eigh(0.5 * (A + A.T))
-    return (V * jnp.abs(lam)) @ V.T
-
-
-def _check_design(**values):
-    """``ValueError`` unless each design parameter is a scalar, and, when concrete,
-    finite and in range (``omega > 0``: ``Kp`` positive definite; ``zeta``,
-    ``gravity_margin >= 0``: damping and stiffness not lowered)."""
-    for name, value in values.items():
-        v = as_float_array(value)
-        if v.shape != ():
-            raise ValueError(f"RobustStrainRegulator.shaped: {name} must be a scalar, "
-                             f"got shape {v.shape}")
-        check_gain("RobustStrainRegulator.shaped", name, v, semidefinite=name != "omega")
-
-
-@eqx.filter_jit
-def shaping_terms(model: Arm, q_d, q_from=None):
-    """``(M, |dG_m/dq (q^d)|)`` of :meth:`RobustStrainRegulator.shaped`: ``M = M_m(q^d)``,
-    or ``2 (M_m(q_from)^{-1} + M_m(q^d)^{-1})^{-1}`` with ``q_from``. One compiled program
-    (evaluated op by op, the first call spends seconds compiling each operation)."""
-    M = mass_matrix(model, q_d)
-    if q_from is not None:
-        M = 2.0 * parallel_sum(mass_matrix(model, q_from), M)
-    dG = jax.jacfwd(lambda q: ModelTerms(model, q, None).gravity_and_tip())(q_d)
-    return M, _abs_symmetric(dG)
 
 
 class RobustStrainRegulator(Controller):
@@ -176,15 +137,24 @@ class RobustStrainRegulator(Controller):
 
         Traceable: under ``eqx.filter_vmap`` over models each member gets its own gains.
         """
-        _check_design(omega=omega, zeta=zeta, gravity_margin=gravity_margin)
-        q_d = as_float_array(q_d)
-        q_from = None if q_from is None else as_float_array(q_from)
-        M, abs_dG = shaping_terms(model, q_d, q_from)
-        omega, zeta = as_float_array(omega), as_float_array(zeta)
-        kp = omega**2 * M + gravity_margin * abs_dG
+        check_design(omega=omega, zeta=zeta, gravity_margin=gravity_margin)
         if damping not in DAMPING:
             raise ValueError(f"damping must be 'sample' (Kd = 2 zeta omega M_m(q) at each "
                              f"sample) or 'target' (M_m(q^d)), got {damping!r}")
+        q_from = None if q_from is None else as_float_array(q_from)
+        M, abs_dG = shaping_terms(model, as_float_array(q_d), q_from)
+        return cls.from_shaping_terms(partition, M, abs_dG, omega=omega, zeta=zeta,
+                                      gravity_margin=gravity_margin, ki_fast=ki_fast,
+                                      ki_slow=ki_slow, feedforward_rate=feedforward_rate,
+                                      damping=damping, coupled=coupled)
+
+    @classmethod
+    def from_shaping_terms(cls, partition: Partition, M, abs_dG, *, omega, zeta,
+                           gravity_margin, ki_fast, ki_slow, feedforward_rate, damping,
+                           coupled):
+        """:meth:`shaped`'s gains from its :func:`shaping_terms` ``(M, |dG_m/dq|)``."""
+        omega, zeta = as_float_array(omega), as_float_array(zeta)
+        kp = omega**2 * M + gravity_margin * abs_dG
         d = 2 * zeta * omega
         kd, kd_mass = (0.0, d) if damping == "sample" else (d * 0.5 * (M + M.T), 0.0)
         return cls(partition, 0.5 * (kp + kp.T), kd=kd, kd_mass=kd_mass, ki_fast=ki_fast,

@@ -34,7 +34,8 @@ import jax.numpy as jnp
 from ..arm import Arm, as_float_array, concrete
 from ..dynamics import mass_matrix
 from ..partition import Partition
-from .robust import RobustHeld, RobustStrainRegulator, shaping_terms
+from .robust import RobustHeld, RobustStrainRegulator
+from .shaping import check_design, shaping_terms
 
 __all__ = ["ScheduledStrainRegulator", "ScheduledHeld", "smoothstep"]
 
@@ -108,12 +109,14 @@ class ScheduledStrainRegulator(RobustStrainRegulator):
         r"""The gains of :meth:`RobustStrainRegulator.shaped` at the set point (damping
         ``2 zeta omega M_m(q)`` at each sample), ``Kp`` split into its scheduled part
         ``omega^2 M_m`` and its constant part ``c |dG_m/dq (q^d)|``, and the ramp ``T``."""
-        base = RobustStrainRegulator.shaped(
-            partition, model, q_d, omega=omega, zeta=zeta, gravity_margin=gravity_margin,
+        check_design(omega=omega, zeta=zeta, gravity_margin=gravity_margin)
+        M, abs_dG = shaping_terms(model, as_float_array(q_d))
+        base = RobustStrainRegulator.from_shaping_terms(
+            partition, M, abs_dG, omega=omega, zeta=zeta, gravity_margin=gravity_margin,
             ki_fast=ki_fast, ki_slow=ki_slow, feedforward_rate=feedforward_rate,
             damping="sample", coupled=coupled)
         omega2 = as_float_array(omega) ** 2
-        kp_static = base.kp - omega2 * _sym(shaping_terms(model, as_float_array(q_d))[0])
+        kp_static = base.kp - omega2 * _sym(M)
         return cls(**_robust_fields(base), ramp=ramp, omega2=omega2, kp_static=_sym(kp_static))
 
     # -- the path and the schedule
