@@ -200,13 +200,16 @@ def start_jax(args=None, *, host_devices: int | None = None, fast_loops: bool = 
     was not set).
 
     With the cache on, ``EQX_ON_ERROR`` defaults to ``nan``: equinox's run-time checks
-    (``error_if``, used by diffrax for its argument checks) then return NaN instead of
-    calling back into Python, and an executable with a host callback cannot be cached.
-    A check that fires makes the run non-finite, which ``Solution.status`` reports.
+    (``error_if``: ``soro_spt.equilibrium(..., throw=True)`` and ``simulate(...,
+    throw=True)`` inside a transformation, some of diffrax's argument checks) then return
+    NaN instead of calling back into Python, and an executable with a host callback
+    cannot be cached. A check that fires makes the result non-finite, which
+    ``Solution.status`` reports. (The closed loop itself has no such check.)
 
     When JAX is already imported (a test or a notebook calling an entry point's
     ``main``), the XLA flags can no longer take effect and are left as they are;
-    float64 and the cache are still switched on.
+    float64 and the cache are still switched on (a cache folder the process has set
+    already is kept).
     """
     if "jax" in sys.modules:
         return _configure(sys.modules["jax"], args)
@@ -230,7 +233,9 @@ def start_jax(args=None, *, host_devices: int | None = None, fast_loops: bool = 
 
 def _configure(jax, args):
     jax.config.update("jax_enable_x64", True)
-    if not getattr(args, "no_cache", False):
+    # A cache the process has already (a test session, a notebook) stays: moving it would
+    # change every later program's cache key (the folder is part of it).
+    if not getattr(args, "no_cache", False) and not jax.config.jax_compilation_cache_dir:
         d = cache_dir()
         try:
             os.makedirs(d, exist_ok=True)

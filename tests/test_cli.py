@@ -203,3 +203,30 @@ def test_warn_if_float32_warns_once_and_only_for_narrow_floats(monkeypatch):
         precision.warn_if_float32(np.zeros(3, np.float16))
     assert len(w) == 1 and issubclass(w[0].category, UserWarning)
     assert "jax_enable_x64" in str(w[0].message)
+
+
+def test_an_entry_point_keeps_the_cache_folder_the_process_has(tmp_path, monkeypatch):
+    """``main(argv)`` called in a process that has a compilation cache already (a test
+    session, a notebook) keeps its folder: the folder is part of every program's cache
+    key, so moving it would make later programs miss the cache. Without one it sets the
+    user's (``$XDG_CACHE_HOME/soro_spt/jax``)."""
+    import argparse
+
+    import jax
+
+    names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+             "jax_persistent_cache_min_entry_size_bytes")
+    before = {name: getattr(jax.config, name) for name in names}
+    mine = str(tmp_path / "mine")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    try:
+        jax.config.update("jax_compilation_cache_dir", mine)
+        cli._configure(jax, argparse.Namespace(no_cache=False))
+        assert jax.config.jax_compilation_cache_dir == mine
+        jax.config.update("jax_compilation_cache_dir", None)
+        cli._configure(jax, argparse.Namespace(no_cache=False))
+        assert jax.config.jax_compilation_cache_dir == cli.cache_dir()
+        assert cli.cache_dir().startswith(str(tmp_path / "xdg"))
+    finally:
+        for name, value in before.items():
+            jax.config.update(name, value)
