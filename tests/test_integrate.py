@@ -1,9 +1,9 @@
 """One sampling period's integration (``soro_spt.simulate._integrate.advance``) on a
 linear field with a closed form, ``y' = A y``: ``y(h) = expm(A h) y0``. Its derivatives
-in both differentiation modes, through both of reverse mode's adjoints (every step
-stored for a small step budget, diffrax's online checkpointing for a large one), with
-and without the first stage handed over, equal ``expm(A h)``; an exhausted budget is
-reported and leaves the state where it was."""
+in both differentiation modes (reverse mode: diffrax's online checkpointing, with fewer
+checkpoints than steps, so steps are recomputed), with and without the first stage
+handed over, equal ``expm(A h)``; an exhausted budget is reported and leaves the state
+where it was; a closed loop's program has no host callback."""
 
 import jax
 import jax.numpy as jnp
@@ -13,7 +13,7 @@ import pytest
 
 import diffrax
 
-from soro_spt.simulate._integrate import STORE_EVERY_STEP, adjoint, advance
+from soro_spt.simulate._integrate import adjoint, advance
 from soro_spt.simulate._settings import settings
 from soro_spt.simulate._solution import MAX_STEPS, SUCCESS
 
@@ -43,16 +43,15 @@ def _end(cfg, handed):
     return y1
 
 
-@pytest.mark.parametrize("max_steps", [STORE_EVERY_STEP, 4 * STORE_EVERY_STEP])
+@pytest.mark.parametrize("max_steps", [64, 256])  # 10 and 23 checkpoints for ~60 steps
 @pytest.mark.parametrize("handed", [False, True])
 def test_derivatives_of_a_period_are_the_matrix_exponential(max_steps, handed):
     exact = jsl.expm(A * H)
     reverse = _cfg(max_steps)
-    assert adjoint(reverse).checkpoints == (max_steps if max_steps <= STORE_EVERY_STEP
-                                            else None)
+    assert isinstance(adjoint(reverse), diffrax.RecursiveCheckpointAdjoint)
     y1, steps, _, code = jax.jit(lambda y: advance(field, y, 0.0, H, A, 1e-3,
                                                    jnp.asarray(False), reverse))(Y0)
-    assert int(code) == SUCCESS and 8 < int(steps) < STORE_EVERY_STEP
+    assert int(code) == SUCCESS and 23 < int(steps) < 64
     np.testing.assert_allclose(y1, exact @ Y0, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(jax.jit(jax.jacrev(_end(reverse, handed)))(Y0), exact,
                                rtol=1e-9, atol=1e-11)

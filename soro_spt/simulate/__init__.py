@@ -93,8 +93,8 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
       ``"torque"``; ``model``: the controller's arm (default: the plant, exact model).
     - ``solver``: a diffrax solver (default ``diffrax.Dopri5()``;
       :func:`stiff_solver` for stiff loops); ``rtol``, ``atol``: its tolerances;
-      ``max_steps``: its step budget per period (reverse mode stores every step of a
-      period when ``max_steps <= 64``, and checkpoints them online for larger budgets).
+      ``max_steps``: its step budget per period (and the size of the checkpointing
+      for gradients).
     - ``u_max``: saturation, scalar or ``(6N,)``, ``|u_i| <= u_max_i``; ``noise``: a
       :class:`Noise`; ``delay``: measurement delay (s), a multiple of ``h_fast``.
     - ``throw``: raise on failure or only record ``Solution.status``.

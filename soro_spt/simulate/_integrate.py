@@ -10,14 +10,7 @@ import jax.numpy as jnp
 from ._solution import MAX_STEPS, NONFINITE, SOLVER_FAILED, SUCCESS
 from ._settings import Settings
 
-__all__ = ["advance", "next_dt", "all_finite", "adjoint", "STORE_EVERY_STEP", "StepCarriedPID"]
-
-#: Reverse mode stores every step of a period when its step budget ``max_steps`` is at
-#: most this: no step is recomputed in the backward pass, and the program compiles
-#: faster than the online checkpointing's (docs/performance.md). That is no more memory
-#: than diffrax's automatic choice for the default budget (90 checkpoints for 4096).
-STORE_EVERY_STEP = 64
-
+__all__ = ["advance", "next_dt", "all_finite", "adjoint", "StepCarriedPID"]
 
 class StepCarriedPID(diffrax.PIDController):
     """diffrax's PID step-size control whose first step is ``first_dt`` (the step the
@@ -34,12 +27,12 @@ class StepCarriedPID(diffrax.PIDController):
 
 
 def adjoint(cfg: Settings):
-    """diffrax's adjoint for ``cfg.differentiation``: forward mode, or the checkpointed
-    reverse adjoint (every step stored for budgets up to :data:`STORE_EVERY_STEP`)."""
+    """diffrax's adjoint for ``cfg.differentiation``: forward mode, or the reverse
+    adjoint that checkpoints a period's steps online (its number of checkpoints chosen by
+    diffrax from ``max_steps``; storing every step was measured and not adopted:
+    docs/performance.md)."""
     if cfg.differentiation == "forward":
         return diffrax.ForwardMode()
-    if cfg.max_steps <= STORE_EVERY_STEP:
-        return diffrax.RecursiveCheckpointAdjoint(checkpoints=cfg.max_steps)
     return diffrax.RecursiveCheckpointAdjoint()
 
 
