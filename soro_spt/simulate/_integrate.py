@@ -12,6 +12,7 @@ from ._settings import Settings
 
 __all__ = ["advance", "next_dt", "all_finite", "adjoint", "StepCarriedPID"]
 
+
 class StepCarriedPID(diffrax.PIDController):
     """diffrax's PID step-size control whose first step is ``first_dt`` (the step the
     closed loop carries from one period to the next), a field of the controller rather
