@@ -31,8 +31,9 @@ DEFAULTS = dict(pieces=CONFIG["pieces"], fast=CONFIG["fast"], t1=CONFIG["t1"],
 #: --quick: a 3-piece arm (2 fast), 2 s horizon at h_f = 0.02 s, 3 Adam steps.
 QUICK = dict(pieces=3, fast=2, t1=2.0, h_fast=0.02, slow_every=5, steps=3)
 QUICK_COST = ("3 pieces (2 fast), 2 s horizon, h_f = 0.02 s, 3 Adam steps. Measured on a "
-              "quiet 2-core CPU from an empty compilation cache: 58 s, 39 s of it "
-              "compiling the forward-mode gradient (--mode reverse: about 3 min)")
+              "quiet 2-core CPU: 42 s from an empty compilation cache, 38 s of it "
+              "compiling the forward-mode gradient (the one program of the run; --mode "
+              "reverse: about 3 min), 23 s from a warm one")
 PAPER_GAINS = {"kp": CONFIG["kp"], "kd": CONFIG["kd"], "tau": 1.0}
 
 
@@ -175,7 +176,7 @@ def main(argv=None):
 def _main(argv):
     a = _parse(argv)
     cli.check_writable(json_path=a.json, folders=() if a.no_figures else (a.out,))
-    jax = cli.start_jax(a)
+    cli.start_jax(a)
     import jax.numpy as jnp
     import numpy as np
 
@@ -185,16 +186,11 @@ def _main(argv):
     run, reference = closed_loop(a)
     init = {k: PAPER_GAINS[k] for k in a.tune}
 
-    def cost(g):
+    def cost(g):  # J (inf for a failed run) and, as aux, what the table reports
         sol = run(g)
         J = measures.cost(sol, reference, **DEFAULT_COST_WEIGHTS)
-        return jnp.where(sol.status == 0, J, jnp.inf)
-
-    def report(g):
-        sol = run(g)
-        return dict(records.metrics(sol, reference),
-                    cost=measures.cost(sol, reference, **DEFAULT_COST_WEIGHTS),
-                    status=sol.status)
+        return jnp.where(sol.status == 0, J, jnp.inf), dict(
+            records.metrics(sol, reference), cost=J, status=sol.status)
 
     t0 = time.perf_counter()
     first = contextlib.ExitStack()  # the compiling line, closed by the first iteration
@@ -211,25 +207,23 @@ def _main(argv):
         bars[0].set_postfix_str(f"J = {cli.fmt(J)}")
 
     try:
-        res = tune(cost, init, steps=a.steps, learning_rate=a.lr, callback=log, mode=a.mode)
+        res = tune(cost, init, steps=a.steps, learning_rate=a.lr, callback=log, mode=a.mode,
+                   has_aux=True)
     finally:
         first.close()
         for bar in bars:
             bar.close()
     final = {k: float(v) for k, v in res.final_gains.items()}
-    with cli.compiling("the forward closed loop (measures of the paper's and tuned gains)"):
-        jreport = jax.jit(report).lower({k: jnp.asarray(v) for k, v in init.items()}).compile()
     wall = time.perf_counter() - t0
 
-    def row(label, gains, measured=None):
-        m = measured if measured is not None else jreport(
-            {k: jnp.asarray(float(gains[k])) for k in a.tune})
-        m = {k: float(v) for k, v in m.items()}
+    def row(label, gains, i):
+        # the measures of iterate i, from the program that computed its cost and gradient
+        m = {k: float(v[i]) for k, v in res.aux.items()}
         return dict(gains=label, **{k: float(gains.get(k, PAPER_GAINS[k])) for k in PAPER_GAINS},
                     **{k: (v if np.isfinite(v) else None) for k, v in m.items()
                        if k != "status"}, status=int(m["status"]))
 
-    rows = [row("paper", init), row("tuned", final)]
+    rows = [row("paper", init, 0), row("tuned", final, res.best)]
     if a.best is not None:
         rows.append(dict(gains="best grid point (sweep, its own horizon and tolerances)",
                          kp=a.best["kp"], kd=a.best["kd"], tau=PAPER_GAINS["tau"],
@@ -251,10 +245,9 @@ def _main(argv):
     if not a.no_figures:
         figs.append(figure(res, os.path.join(a.out, "tune_gains.png")))
         print("figure:", figs[0])
-    # dJ/dgains exists at every iterate but the last (no update is taken there).
     iterations = [dict(iteration=i, cost=float(res.costs[i]),
                        **{k: float(v[i]) for k, v in res.gains.items()},
-                       **{f"grad_{k}": float(v[i]) for k, v in res.grads.items() if i < len(v)})
+                       **{f"grad_{k}": float(v[i]) for k, v in res.grads.items()})
                   for i in range(len(res.costs))]
     config = dict(arm="paper", pieces=a.pieces, fast=a.fast, strain=list(a.strain), t1=a.t1,
                   h_fast=a.h_fast, slow_every=a.slow_every, rtol=a.rtol, atol=a.atol,

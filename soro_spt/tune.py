@@ -54,21 +54,26 @@ def log_cost(cost_fn: Callable[[dict], jax.Array]):
 MODES = ("reverse", "forward")
 
 
-def log_value_and_grad(cost_fn: Callable[[dict], jax.Array], mode: str = "reverse"):
+def log_value_and_grad(cost_fn: Callable[[dict], jax.Array], mode: str = "reverse", *,
+                       has_aux: bool = False):
     """``theta -> (J(exp theta), dJ/dtheta)``; ``dJ/dgains = dJ/dtheta / gains``.
 
     ``mode="forward"`` computes the same gradient by forward mode (``jax.jacfwd``: the
-    cost once, one tangent per gain), so no reverse pass is traced or compiled."""
+    cost once, one tangent per gain), so no reverse pass is traced or compiled.
+    ``has_aux``: ``cost_fn`` returns ``(J, aux)`` and so does the first output."""
     if mode not in MODES:
         raise ValueError(f"mode must be 'reverse' or 'forward', got {mode!r}")
     loss = log_cost(cost_fn)
     if mode == "reverse":
-        return jax.value_and_grad(loss)
+        return jax.value_and_grad(loss, has_aux=has_aux)
 
     def value_and_grad(theta):
-        J = lambda th: (loss(th),) * 2  # noqa: E731  (value and, as aux, the same value)
-        grad, value = jax.jacfwd(J, has_aux=True)(theta)
-        return value, grad
+        def J(th):  # the value to differentiate and, as aux, everything the cost returns
+            out = loss(th)
+            return (out[0] if has_aux else out), out
+
+        grad, out = jax.jacfwd(J, has_aux=True)(theta)
+        return out, grad
 
     return value_and_grad
 
@@ -76,14 +81,18 @@ def log_value_and_grad(cost_fn: Callable[[dict], jax.Array], mode: str = "revers
 class TuneResult(eqx.Module):
     """History of a tuning run: ``costs[i] = J(gains[i])``; ``gains`` per iteration
     (dict of arrays, leading axis = iteration, initial gains first); ``grads[i]`` =
-    ``dJ/dgains`` at ``gains[i]`` (``steps`` entries: none at the last iterate);
-    ``final_gains`` (lowest cost seen), ``wall_time`` (s, compilation included) and
+    ``dJ/dgains`` at ``gains[i]`` (every iterate, the last included); ``aux[i]``: what
+    a ``has_aux`` cost returned beside ``J`` at ``gains[i]`` (leaves stacked per
+    iteration; ``None`` without ``has_aux``); ``final_gains`` (lowest cost seen) and
+    ``best`` (its iteration), ``wall_time`` (s, compilation included) and
     ``compile_time``."""
 
     costs: np.ndarray
     gains: dict
     grads: dict
+    aux: object
     final_gains: dict
+    best: int
     wall_time: float
     compile_time: float
 
@@ -97,6 +106,7 @@ def tune(
     optimizer: optax.GradientTransformation | None = None,
     callback: Callable[[int, float, dict], None] | None = None,
     mode: str = "reverse",
+    has_aux: bool = False,
 ) -> TuneResult:
     r"""Minimise ``cost_fn(gains)`` over positive gains from ``initial_gains``.
 
@@ -112,6 +122,12 @@ def tune(
       (:func:`log_value_and_grad`). Forward mode needs a ``cost_fn`` whose closed loop is
       simulated with ``soro_spt.simulate(..., differentiation="forward")``; for a few
       gains it compiles in well under half the time of reverse mode (docs/tuning.md).
+    - ``has_aux``: ``cost_fn`` returns ``(J, aux)``, ``aux`` a pytree of arrays (e.g. the
+      run's settling time and peak torque) recorded at every iterate
+      (:attr:`TuneResult.aux`), computed by the same program as ``J``.
+
+    Every iterate, the last included, is evaluated by one compiled program (the cost
+    and its gradient; the update is discarded at the last), so the run compiles once.
 
     **Returns:** :class:`TuneResult`.
     """
@@ -119,54 +135,54 @@ def tune(
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
     gains0 = _check_gains(initial_gains)
     opt = optax.adam(learning_rate) if optimizer is None else optimizer
-    vg = log_value_and_grad(cost_fn, mode)
+    vg = log_value_and_grad(cost_fn, mode, has_aux=has_aux)
 
     @eqx.filter_jit
     @eqx.debug.assert_max_traces(max_traces=1)
     def step(theta, state):
-        J, g = vg(theta)
+        out, g = vg(theta)
         updates, state = opt.update(g, state, theta)
         grad_gains = jax.tree_util.tree_map(lambda gt, th: gt / jnp.exp(th), g, theta)
-        return optax.apply_updates(theta, updates), state, J, grad_gains
+        return optax.apply_updates(theta, updates), state, out, grad_gains
 
     theta = jax.tree_util.tree_map(jnp.log, gains0)
     state = opt.init(theta)
     t0 = time.perf_counter()
     compile_time = 0.0
-    costs, history, grads = [], [], []
+    costs, history, grads, auxes = [], [], [], []
     for i in range(int(steps) + 1):
-        if i < steps:
-            ti = time.perf_counter()
-            try:
-                new_theta, new_state, J, grad = step(theta, state)
-            except TypeError as err:
-                if mode == "forward" and "forward-mode" in str(err):
-                    raise TypeError(
-                        "mode='forward' needs a cost_fn whose closed loop is simulated with "
-                        "soro_spt.simulate(..., differentiation='forward') (a solve with "
-                        f"diffrax's default, reverse-mode adjoint cannot be forward-"
-                        f"differentiated): {err}") from None
-                raise
-            J = float(J)
-            grads.append({k: np.asarray(v) for k, v in grad.items()})
-            if i == 0:
-                compile_time = time.perf_counter() - ti
-        else:  # cost at the last iterate: the forward run only, no reverse pass traced
-            J = float(jax.jit(log_cost(cost_fn))(theta))
+        ti = time.perf_counter()
+        try:
+            new_theta, new_state, out, grad = step(theta, state)
+        except TypeError as err:
+            if mode == "forward" and "forward-mode" in str(err):
+                raise TypeError(
+                    "mode='forward' needs a cost_fn whose closed loop is simulated with "
+                    "soro_spt.simulate(..., differentiation='forward') (a solve with "
+                    f"diffrax's default, reverse-mode adjoint cannot be forward-"
+                    f"differentiated): {err}") from None
+            raise
+        J = float(out[0] if has_aux else out)
+        if i == 0:
+            compile_time = time.perf_counter() - ti
+        grads.append({k: np.asarray(v) for k, v in grad.items()})
+        if has_aux:
+            auxes.append(jax.tree_util.tree_map(np.asarray, out[1]))
         gains = {k: np.asarray(jnp.exp(v)) for k, v in theta.items()}
         costs.append(J)
         history.append(gains)
         if callback is not None:
             callback(i, J, gains)
-        if i < steps:
-            theta, state = new_theta, new_state
+        theta, state = new_theta, new_state  # at the last iterate: not used
     costs = np.asarray(costs)
     best = int(np.nanargmin(costs)) if np.any(np.isfinite(costs)) else 0
     return TuneResult(
         costs=costs,
         gains={k: np.stack([h[k] for h in history]) for k in history[0]},
         grads={k: np.stack([g[k] for g in grads]) for k in grads[0]},
+        aux=jax.tree_util.tree_map(lambda *x: np.stack(x), *auxes) if has_aux else None,
         final_gains=history[best],
+        best=best,
         wall_time=time.perf_counter() - t0,
         compile_time=compile_time,
     )

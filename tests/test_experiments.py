@@ -34,7 +34,8 @@ def test_tune_figure_is_written(tmp_path):
     res = TuneResult(costs=np.array([3.0, 2.0, 1.5]),
                      gains={"kp": np.array([5.0, 6.0, 7.0]), "kd": np.array([0.5, 0.6, 0.7]),
                             "tau": np.array([1.0, 0.9, 0.8])},
-                     grads={}, final_gains={}, wall_time=0.0, compile_time=0.0)
+                     grads={}, aux=None, final_gains={}, best=2, wall_time=0.0,
+                     compile_time=0.0)
     path = tune_gains.figure(res, str(tmp_path / "sub" / "tune_gains.png"))
     with open(path, "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"

@@ -60,3 +60,27 @@ def test_bad_gains_are_refused():
     # Forward mode through a solve that can only be reverse-differentiated: the remedy named.
     with pytest.raises(TypeError, match=r"differentiation='forward'"):
         tune(lqr_cost, {"kp": 1.0, "kd": 1.0}, steps=1, mode="forward")
+
+
+@pytest.mark.parametrize("mode", ["reverse", "forward"])
+def test_aux_and_the_last_iterate_come_from_the_gradient_program(mode):
+    """``has_aux``: what the cost returns beside J is recorded at every iterate; the last
+    iterate's cost and gradient are those of ``log_value_and_grad`` at its gains."""
+    adjoint = None if mode == "reverse" else diffrax.ForwardMode()
+
+    def cost(g):
+        J = lqr_cost(g, horizon=5.0, adjoint=adjoint)
+        return J, {"kp_seen": g["kp"], "twice": 2.0 * J}
+
+    res = tune(cost, {"kp": 5.0, "kd": 0.5}, steps=3, learning_rate=0.1, mode=mode,
+               has_aux=True)
+    assert res.costs.shape == res.aux["twice"].shape == res.grads["kp"].shape == (4,)
+    np.testing.assert_allclose(res.aux["kp_seen"], res.gains["kp"], rtol=1e-14)
+    np.testing.assert_allclose(res.aux["twice"], 2.0 * res.costs, rtol=1e-14)
+    assert res.best == int(np.argmin(res.costs))
+    last = {k: jnp.asarray(v[-1]) for k, v in res.gains.items()}
+    J, g = log_value_and_grad(lambda g: cost(g)[0], mode)(jax.tree_util.tree_map(jnp.log, last))
+    assert res.costs[-1] == pytest.approx(float(J), rel=1e-12)
+    for k in last:
+        np.testing.assert_allclose(res.grads[k][-1], g[k] / last[k], rtol=1e-10)
+    assert tune(lambda g: cost(g)[0], {"kp": 5.0, "kd": 0.5}, steps=1, mode=mode).aux is None
