@@ -652,7 +652,8 @@ def error_figures(rows_cfg, trajs, out, suffix=""):
 
 def _parse(argv):
     ap = cli.parser("experiments.compare_pd", __doc__,
-                    quick="only the 6-piece row, PD over 2 s (CI)")
+                    quick="only the 6-piece row, PD over 2 s (CI; 36 s on a quiet 2-core "
+                          "CPU from an empty compilation cache, 14 s from a warm one)")
     ap.add_argument("--full", action="store_true",
                     help="simulate PD until it settles (minutes of simulated time)")
     ap.add_argument("--fair", action="store_true",

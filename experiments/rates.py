@@ -43,10 +43,14 @@ SLOW_EVERY = (1, 2, 5, 10, 20)
 #: --quick: the corners the issue names (1 ms and 10 ms, m = 1 and 10) and 3 ms.
 QUICK_H_FAST = (1e-3, 3e-3, 1e-2)
 QUICK_SLOW_EVERY = (1, 10)
-QUICK_COST = ("every controller and hold on a 3 x 2 grid (h_f = 1, 3, 10 ms; m = 1, 10); "
-              "the Jacobians compile once per controller (1.5-4 min each on a busy 2-core "
-              "CPU, seconds from the compilation cache), then each grid point takes "
-              "seconds: about 45 s in all from a warm cache on a 2-core CPU")
+#: --quick: the paper's two laws (--controllers for the others).
+QUICK_CONTROLLERS = ("pd", "spt")
+QUICK_COST = ("the paper's two laws (pd, spt; --controllers for more), both holds, on a "
+              "3 x 2 grid (h_f = 1, 3, 10 ms; m = 1, 10). The Jacobians compile once per "
+              "controller (15-20 s each on the 2-core CPU, seconds from the compilation "
+              "cache), then the 12 grid points take under a second: 38 s in all from an "
+              "empty compilation cache, 12 s from a warm one (every controller: 87 s and "
+              "27 s)")
 
 
 # ---------------------------------------------------------------- the linearisation
@@ -255,7 +259,8 @@ def _parse(argv):
     ap = cli.parser("experiments.rates", __doc__, quick=QUICK_COST)
     names = sorted(controllers.CONTROLLERS)
     ap.add_argument("--controllers", nargs="+", choices=names, default=None, metavar="NAME",
-                    help=f"controllers (default all: {' '.join(names)})")
+                    help=f"controllers (default all: {' '.join(names)}; --quick: "
+                         f"{' '.join(QUICK_CONTROLLERS)})")
     ap.add_argument("--holds", nargs="+", choices=HOLDS, default=list(HOLDS),
                     help="holds (default both)")
     ap.add_argument("--h-fast", type=cli.positive, nargs="+", default=None, metavar="S",
@@ -264,7 +269,7 @@ def _parse(argv):
                     metavar="M", help="rate ratios h_s / h_f (default "
                                       f"{' '.join(str(m) for m in SLOW_EVERY)})")
     a = ap.parse_args(argv)
-    a.controllers = a.controllers or names
+    a.controllers = a.controllers or list(QUICK_CONTROLLERS if a.quick else names)
     a.h_fast = sorted(set(a.h_fast or (QUICK_H_FAST if a.quick else H_FAST)))
     a.slow_every = sorted(set(a.slow_every or (QUICK_SLOW_EVERY if a.quick else SLOW_EVERY)))
     return a

@@ -28,6 +28,7 @@ parameter's error, one curve per controller; failures as crosses at the top) and
 
 from __future__ import annotations
 
+import argparse
 import inspect
 import math
 import os
@@ -44,14 +45,15 @@ CORNERS = dict(young=0.2, viscosity=0.2, density=0.1, tip_force=0.1)
 SPAN = 0.2
 #: The sweep of the exact model and the corners.
 EXACT_AND_CORNERS = "exact_and_corners"
-FULL = dict(values=17, t1=20.0)
-QUICK = dict(values=5, t1=4.0)
+FULL = dict(values=17, t1=20.0, corners=True)
+QUICK = dict(values=3, t1=4.0, corners=False)
 #: The experiments' settling rule (experiments.records).
 BAND, MIN_DWELL = records.SETTLING_BAND, records.SETTLING_MIN_DWELL
-QUICK_COST = ("5 values per parameter (-20, -10, 0, +10, +20 %%) and the 16 corners, 4 s "
-              "simulated instead of 20 s (2.8 min on the 2-core CPU from an empty "
-              "compilation cache, four controllers, each a compiled batched loop); a re-run "
-              "loads finished chunks from --out")
+QUICK_COST = ("3 values per parameter (-20, 0, +20 %%), no corners, 4 s simulated instead "
+              "of 20 s: 9 members per controller. Measured on a quiet 2-core CPU: 79 s from "
+              "an empty compilation cache (each of the four controllers compiles its "
+              "batched loop, 11-14 s, then runs its members for 4-8 s), 45 s from a warm "
+              "one; a re-run with the same --out loads the finished chunks")
 
 
 def model_arm(pieces: int, errors):
@@ -182,7 +184,8 @@ def _parse(argv):
     ap.add_argument("--values", type=cli.positive_int, default=None,
                     help="relative errors per parameter, -20 %% .. +20 %% (default 17; "
                          "--quick 5)")
-    ap.add_argument("--no-corners", action="store_true", help="skip the 16 corners")
+    ap.add_argument("--corners", action=argparse.BooleanOptionalAction, default=None,
+                    help="the 16 corners of the box (default: yes; --quick: no)")
     ap.add_argument("--t1", type=cli.positive, default=None, metavar="S",
                     help="horizon, s (default 20; --quick 4)")
     ap.add_argument("--max-steps", type=cli.positive_int, default=1024,
@@ -199,6 +202,7 @@ def _parse(argv):
     a.controllers = list(dict.fromkeys(a.controllers or names))
     a.values = base["values"] if a.values is None else a.values
     a.t1 = base["t1"] if a.t1 is None else a.t1
+    a.corners = base["corners"] if a.corners is None else a.corners
     cli.check_schedule(a.t1, CONFIG["h_fast"], CONFIG["slow_every"])
     return a
 
@@ -216,7 +220,7 @@ def _main(argv):
 
     cfg = CONFIG
     plant, partition, reference = paper.setup(cfg)
-    sets = parameter_sets(a.values, corners=not a.no_corners)
+    sets = parameter_sets(a.values, corners=a.corners)
     devices = len(jax.devices())
     chunk = a.chunk_size or chunk_size([batch_size(s) for s in sets.values()], devices)
     settings = dict(arm="paper", pieces=cfg["pieces"], fast=cfg["fast"], kp=cfg["kp"],
@@ -278,7 +282,7 @@ def _main(argv):
         a.json, experiment="robustness",
         command=records.command_line("experiments.robustness", argv),
         config=dict(settings, controllers=a.controllers, values=a.values,
-                    corners_included=not a.no_corners, chunk_size=chunk, layout=a.layout),
+                    corners_included=a.corners, chunk_size=chunk, layout=a.layout),
         units={"errors": "1 (relative error of the controller's model)",
                "failure_time": "s (simulated; start of the failing period)",
                "steps": "integrator steps over the run"},

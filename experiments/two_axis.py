@@ -33,9 +33,8 @@ QUICK = dict(CONFIG, h_fast=0.02, slow_every=5)
 PLANTS = ("full", "decomposed")
 #: Integrator settings of every run (per fast period).
 SOLVER = dict(rtol=1e-6, atol=1e-8, max_steps=4096)
-QUICK_COST = ("the full plant only, h_f = 0.02 s. Measured on a 2-core CPU shared with 5 "
-              "other jobs: 85 s the first time (mostly compilation), 40 s with the "
-              "compilation cache")
+QUICK_COST = ("the full plant only, h_f = 0.02 s. Measured on a quiet 2-core CPU: 18 s "
+              "from an empty compilation cache (mostly compilation), 9 s from a warm one")
 
 
 def controller_names():

@@ -15,7 +15,9 @@ def test_help_says_what_quick_costs(capsys):
     assert exc.value.code == 0
     out = " ".join(capsys.readouterr().out.split())
     assert "--quick" in out and "--json" in out and "--out" in out
-    assert "5 values per parameter" in out and "4 s simulated" in out
+    assert "3 values per parameter" in out and "no corners" in out and "4 s simulated" in out
+    assert robustness.QUICK == dict(values=3, t1=4.0, corners=False)
+    assert robustness.errors_axis(robustness.QUICK["values"]).tolist() == [-0.2, 0.0, 0.2]
 
 
 def test_model_arm_scales_one_parameter_each():
