@@ -13,7 +13,8 @@ stored state per slow period) or, with --mode forward, forward mode (``jax.jacfw
 one tangent per gain). Reports the run times (median of --repeat
 interleaved runs), the ratio gradient / forward and both compile times; in forward
 mode also the floor of that ratio: one plant evaluation (``forward_dynamics``) against
-its jvp with one tangent per gain, in a jitted loop. Set point,
+its jvp with one tangent per gain, in a jitted loop, and the same for
+``inverse_dynamics`` (no solve). Set point,
 arm, gains and rates of experiment 1 (experiments.paper.EXPERIMENT_1); cost
 weights soro_spt.tune.DEFAULT_COST_WEIGHTS. A benchmark, not a test.
 """
@@ -117,7 +118,9 @@ def _main(argv=None):
     if floor:
         print(f"plant evaluation in a loop: {cli.fmt(floor['primal_us'])} us, its jvp with "
               f"{len(names)} tangents {cli.fmt(floor['jvp_us'])} us: {cli.fmt(floor['ratio'])}x "
-              f"(the ratio's floor where the plant's evaluations dominate)")
+              f"(the ratio's floor where the plant's evaluations dominate); inverse dynamics "
+              f"(no solve) {cli.fmt(floor['inverse_primal_us'])} us, its jvp "
+              f"{cli.fmt(floor['inverse_jvp_us'])} us: {cli.fmt(floor['inverse_ratio'])}x")
     cmd = records.command_line("benchmarks.bench_gradient", argv)
     return records.write_json(
         a.json, experiment="bench_gradient", command=cmd, rows=rows,
@@ -131,19 +134,22 @@ def _main(argv=None):
 
 def _plant_floor(jax, jnp, soro_spt, arm, tangents, repeat, n=2000):
     """Median time of one ``forward_dynamics`` evaluation and of its jvp with ``tangents``
-    tangents (vmapped, as ``jax.jacfwd`` does), each in a jitted ``fori_loop`` of ``n``."""
+    tangents (vmapped, as ``jax.jacfwd`` does), each in a jitted ``fori_loop`` of ``n``;
+    the same for ``inverse_dynamics`` (the per-piece terms and the recursion's sums, no
+    solve: what a hand-written tangent ``M^{-1} (u' - dID)`` would differentiate)."""
     import numpy as np
 
     rng = np.random.default_rng(0)
     q = soro_spt.rest_strain(arm) + 0.3 * jnp.asarray(rng.normal(size=arm.dof))
     qd, u = (jnp.asarray(rng.normal(size=arm.dof)) for _ in range(2))
     t = jnp.asarray(rng.normal(size=(2, tangents, arm.dof)))
-    f = lambda q, qd: soro_spt.forward_dynamics(arm, q, qd, u)  # noqa: E731
+    functions = {"": lambda q, qd: soro_spt.forward_dynamics(arm, q, qd, u),
+                 "inverse_": lambda q, qd: soro_spt.inverse_dynamics(arm, q, qd, u)}
 
-    def primal(c):  # a tiny explicit step keeps every evaluation dependent on the last
+    def primal(f, c):  # a tiny explicit step keeps every evaluation dependent on the last
         return jax.lax.fori_loop(0, n, lambda i, c: (c[0] + 1e-9 * c[1], c[1] + 1e-9 * f(*c)), c)
 
-    def tangent(c):
+    def tangent(f, c):
         def body(i, c):
             (q, qd), (tq, tqd) = c
             a, ta = jax.vmap(lambda dq, dqd: jax.jvp(f, (q, qd), (dq, dqd)), out_axes=(None, 0))(tq, tqd)
@@ -151,16 +157,18 @@ def _plant_floor(jax, jnp, soro_spt, arm, tangents, repeat, n=2000):
         return jax.lax.fori_loop(0, n, body, c)
 
     out = {}
-    for name, fn, x in (("primal_us", primal, (q, qd)), ("jvp_us", tangent, ((q, qd), (t[0], t[1])))):
-        prog = jax.jit(fn).lower(x).compile()
-        jax.block_until_ready(prog(x))
-        ts = []
-        for _ in range(max(repeat, 3)):
-            t0 = time.perf_counter()
+    for prefix, f in functions.items():
+        for name, loop, x in (("primal_us", primal, (q, qd)),
+                              ("jvp_us", tangent, ((q, qd), (t[0], t[1])))):
+            prog = jax.jit(lambda x, loop=loop, f=f: loop(f, x)).lower(x).compile()
             jax.block_until_ready(prog(x))
-            ts.append(time.perf_counter() - t0)
-        out[name] = 1e6 * statistics.median(ts) / n
-    out["ratio"] = out["jvp_us"] / out["primal_us"]
+            ts = []
+            for _ in range(max(repeat, 3)):
+                t0 = time.perf_counter()
+                jax.block_until_ready(prog(x))
+                ts.append(time.perf_counter() - t0)
+            out[prefix + name] = 1e6 * statistics.median(ts) / n
+        out[prefix + "ratio"] = out[prefix + "jvp_us"] / out[prefix + "primal_us"]
     return out
 
 
