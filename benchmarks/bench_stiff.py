@@ -3,10 +3,12 @@
     python -m benchmarks.bench_stiff                  # 6 pieces, 160 s (PD settles at 152 s)
     python -m benchmarks.bench_stiff --quick          # 2 pieces, 20 s
     python -m benchmarks.bench_stiff --kp 50 --kd 50 --period 0.01 --t1 1   # high-gain PD
+    python -m benchmarks.bench_stiff --hold torque --period 0.01 --t1 4     # torque held
 
 The 6-piece PD row of Table 1 (experiment 1's arm and set point, Kp = 5, Kd = 0.5
-unless --kp, --kd say otherwise,
-the law re-formed at the state, output every --period s) from the straight rod, over
+unless --kp, --kd say otherwise; --controller robust: the robust regulator instead),
+the law re-formed at the state, output every --period s; with --hold torque the
+torque written at each output is held until the next) from the straight rod, over
 --t1 s, with ``soro_spt.stiff_solver()`` and with ``diffrax.Dopri5()`` at rtol 1e-6 /
 atol 1e-8, and a reference run with Dopri5 at rtol 1e-10 / atol 1e-12. Reports per
 solver: compile time, run time (min of --repeat interleaved rounds; the reference
@@ -33,8 +35,16 @@ def _parse(argv):
                     help="PD's Kp (default: experiment 1's, 5)")
     ap.add_argument("--kd", type=cli.positive, default=None,
                     help="PD's Kd (default: experiment 1's, 0.5)")
+    ap.add_argument("--controller", choices=("pd", "robust"), default="pd",
+                    help="pd (default) or the robust regulator (experiments.controllers: "
+                         "its gains shaped on the arm; --kp, --kd are PD's)")
+    ap.add_argument("--hold", choices=("acceleration", "torque"), default="acceleration",
+                    help="acceleration (default): the law re-formed at the state between "
+                         "outputs; torque: the torque written at each output held until the next")
     ap.add_argument("--repeat", type=cli.positive_int, default=2, help="runs of each program")
     a = ap.parse_args(argv)
+    if a.controller != "pd" and (a.kp is not None or a.kd is not None):
+        ap.error("--kp and --kd are PD's gains; --controller robust shapes its own")
     a.pieces = a.pieces or (2 if a.quick else 6)
     a.t1 = a.t1 or (20.0 if a.quick else 160.0)
     return a
@@ -54,14 +64,15 @@ def _main(argv=None):
     config = dict(paper.EXPERIMENT_1, pieces=a.pieces, fast=a.pieces - 1)
     config.update({k: v for k, v in (("kp", a.kp), ("kd", a.kd)) if v is not None})
     arm, partition, ref = paper.setup(config)
-    ctrl = controllers.make("pd", config, partition)
+    ctrl = controllers.make(a.controller, config, partition)
     runs = {"stiff": (soro_spt.stiff_solver(), LOOSE), "dopri5": (diffrax.Dopri5(), LOOSE),
             "dopri5 tight": (diffrax.Dopri5(), TIGHT)}
     compiled, compile_s = {}, {}
     for name, (solver, tol) in runs.items():
         def go(arm, solver=solver, tol=tol):
             return soro_spt.simulate(arm, ctrl, ref, t1=a.t1, h_fast=a.period, slow_every=1,
-                                     solver=solver, max_steps=1_000_000, throw=False, **tol)
+                                     solver=solver, hold=a.hold, max_steps=1_000_000, throw=False,
+                                     **tol)
 
         t0 = time.perf_counter()
         compiled[name] = eqx.filter_jit(go).lower(arm).compile()
@@ -87,8 +98,10 @@ def _main(argv=None):
     for r in rows:
         r["final_state_error"] = float(np.abs(finals[r["solver"]] - finals["dopri5 tight"]).max())
     base = next(r for r in rows if r["solver"] == "dopri5")["wall_time"]
-    print(f"\n{a.pieces} pieces, PD (Kp = {config['kp']:g}, Kd = {config['kd']:g}), "
-          f"{a.t1:g} s, output every {a.period:g} s")
+    law = (f"PD (Kp = {config['kp']:g}, Kd = {config['kd']:g})" if a.controller == "pd"
+           else "the robust regulator")
+    print(f"\n{a.pieces} pieces, {law}, "
+          f"{a.t1:g} s, output every {a.period:g} s, {a.hold} hold")
     print(f"{'solver':>13} {'run (s)':>8} {'steps':>8} {'max/period':>10} {'compile (s)':>11} "
           f"{'|y - tight|':>11} {'dopri5 / this':>13}")
     for r in rows:
@@ -98,7 +111,7 @@ def _main(argv=None):
     if a.json:
         records.write_json(a.json, experiment="bench_stiff",
                            command=records.command_line("benchmarks.bench_stiff", argv),
-                           config=dict(pieces=a.pieces, t1=a.t1, period=a.period, controller="pd",
+                           config=dict(pieces=a.pieces, t1=a.t1, period=a.period, controller=a.controller, hold=a.hold,
                                        kp=config["kp"], kd=config["kd"]),
                            rows=rows, units=dict(wall_time="s", compile_time="s",
                                                  final_state_error="max abs over (q, qd)"))

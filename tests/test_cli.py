@@ -14,7 +14,7 @@ import warnings
 import numpy as np
 import pytest
 
-from benchmarks import bench_compile, bench_regulation
+from benchmarks import bench_compile, bench_regulation, bench_stiff
 from experiments import cli, five_axis, records, robust_box, sweep_gains, tune_gains, two_axis
 from soro_spt import precision
 
@@ -53,6 +53,8 @@ BAD = [
     (bench_regulation, ["--repeat", "0"], "--repeat"),
     (bench_compile, ["--pieces", "1"], "--pieces must be >= 2"),
     (bench_compile, ["--cases", "lqr"], "--cases"),
+    (bench_stiff, ["--controller", "robust", "--kp", "2"], "--kp and --kd are PD's gains"),
+    (bench_stiff, ["--hold", "zero"], "--hold"),
     (robust_box, ["--gain", "shape_from=bogus"], "shape_from must be one of"),
     (robust_box, ["--gain", "foo=1"], "got 'foo'"),
     (robust_box, ["--gain", "omega=fast"], "omega must be a number"),

@@ -67,11 +67,14 @@ __all__ = ["simulate", "simulate_spt", "simulate_pd", "stiff_solver", "Viscoelas
 
 
 def stiff_solver() -> ViscoelasticSplit:
-    """The recommended solver for stiff closed loops (viscoelastic plant kept in the
-    loop: PD, the robust regulator, the open-loop arm, torque hold): the plant's
-    Kelvin-Voigt forces implicit through the period's first mass matrix, the rest
-    explicit, by diffrax's IMEX ``KenCarp4`` (:class:`ViscoelasticSplit`; full plant
-    only). Measurements and the alternatives: docs/performance.md, "Stiff solver"."""
+    """The recommended solver for stiff closed loops that keep the viscoelastic plant
+    and run long between samples (PD or the robust regulator acting between samples
+    0.05 s or more apart, the open-loop arm) or act between samples with high gains:
+    the plant's Kelvin-Voigt forces implicit through the period's first mass matrix,
+    the rest explicit, by diffrax's IMEX ``KenCarp4`` (:class:`ViscoelasticSplit`;
+    full plant only). At the paper's gains and 10 ms samples Dopri5 (the default) was
+    faster in every loop measured, torques held or not. Measurements and the
+    alternatives: docs/performance.md, "Stiff solver"."""
     return ViscoelasticSplit()
 
 

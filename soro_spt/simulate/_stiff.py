@@ -22,7 +22,10 @@ stages are cheap (no Jacobian of the arm's dynamics by automatic differentiation
 ``diffrax.Kvaerno5`` slow here: ~20 ms per step at 6 pieces), and ``f_E`` keeps only a
 residual stiffness ``(M(q)^{-1} - M_k^{-1})(K, Y)``, small while ``q`` stays near
 ``q_k`` over a period. The IMEX method is a diffrax additive Runge--Kutta solver
-(``KenCarp4`` by default). Measurements: docs/performance.md, "Stiff solver".
+(``KenCarp4`` by default). It pays where a period is long (the continuous PD law with
+samples 0.05-0.25 s apart: 3.9-5.1x faster than Dopri5) or a high-gain law acts
+between samples; at the paper's gains and 10 ms periods Dopri5 is faster.
+Measurements: docs/performance.md, "Stiff solver".
 
 Only the full plant is split (``plant="full"``).
 """
