@@ -33,7 +33,7 @@ QUICK = dict(pieces=3, fast=2, t1=2.0, h_fast=0.02, slow_every=5, steps=3)
 QUICK_COST = ("3 pieces (2 fast), 2 s horizon, h_f = 0.02 s, 3 Adam steps. Measured on a "
               "quiet 2-core CPU: 42 s from an empty compilation cache, 38 s of it "
               "compiling the forward-mode gradient (the one program of the run; --mode "
-              "reverse: about 3 min), 23 s from a warm one")
+              "reverse: 2.2 min), 23 s from a warm one")
 PAPER_GAINS = {"kp": CONFIG["kp"], "kd": CONFIG["kd"], "tau": 1.0}
 
 
