@@ -41,9 +41,9 @@ def test_cost_gradient_matches_central_differences_and_tuning_lowers_it(mode):
         return measures.cost(run(g), ref, **DEFAULT_COST_WEIGHTS)
 
     # One compilation of the gradient serves both checks: tune() records dJ/dgains. The
-    # differences go through the program tune() compiled for its last iterate's cost
-    # (log_cost: J of exp(theta)), with every argument as tune() passes it (float64
-    # arrays, not weakly typed), so no further closed-loop program is compiled.
+    # differences go through one compiled forward program (log_cost: J of exp(theta)),
+    # with every argument as tune() passes it (float64 arrays, not weakly typed), so its
+    # seven evaluations share that one compilation.
     res = tune(cost, PAPER_GAINS, steps=3, learning_rate=0.1, mode=mode)
     theta = {k: jnp.log(jnp.asarray(v, jnp.float64)) for k, v in PAPER_GAINS.items()}
     f = jax.jit(log_cost(cost))
