@@ -30,19 +30,13 @@ is not positive definite: at the straight rod a large transverse tip load
 couples twist and out-of-plane bending into an indefinite ``H``), ``lambda`` is
 advanced from 0 to 1 in adaptive steps, each solve starting from the last
 converged ``q``: a failed step is retried with a quarter of the increment, a
-converged one doubles the next increment. The whole search is one
-``lax.while_loop``, so it runs unchanged under ``jax.jit`` and ``jax.vmap`` and
-compiles one Newton solver.
+converged one doubles the next increment. The search is one ``lax.while_loop``
+(``jit`` and ``vmap`` work; one Newton solver is compiled).
 
-**Derivatives.** The search is run through
-:meth:`optimistix.ImplicitAdjoint.apply` with the full-load residual as the
-defining equation. Derivatives with respect to every array leaf of the
-:class:`~soro_spt.Arm` and to ``u`` (forward and reverse mode) are therefore
-given by the implicit function theorem at the returned root,
-
-    dq/dp = -(dr/dq)^{-1} dr/dp,
-
-not by differentiating through the iterations or the continuation path.
+**Derivatives** (forward and reverse mode, with respect to every array leaf of the
+:class:`~soro_spt.Arm` and to ``u``) come from the implicit function theorem at the
+returned root, ``dq/dp = -(dr/dq)^{-1} dr/dp`` (a custom JVP; one LU solve of the
+assembled ``dr/dq``, no run-time check, so no host callback), not from the iterations.
 """
 
 from __future__ import annotations
@@ -146,7 +140,7 @@ def _search(inputs):
 
     Returns ``(q, _Search)``; ``q`` is the last converged iterate (at ``lambda = 1`` on success).
     """
-    arm, u, q0, opt, _ = inputs  # the last is ImplicitAdjoint.apply's while-loop helper (unused)
+    arm, u, q0, opt = inputs
     one = jnp.ones((), q0.dtype)
     D, _ = _scales(arm)
     if opt.stable:  # Cholesky: NaN (a failed solve) wherever H is not positive definite
@@ -176,16 +170,29 @@ def _search(inputs):
                           load_steps=accepted, smallest_step=smallest, newton_steps=iters)
 
 
-def _rewrite(q, search, inputs):
-    """The full-load residual whose root ``q`` is: ``dq/dp = -(dr/dq)^{-1} dr/dp`` (IFT)."""
-    arm, u = inputs[:2]
-    return _residual(q, (arm, u, jnp.ones((), q.dtype)))
+@eqx.filter_custom_jvp
+def _root(arm, u, q0, opt):
+    """:func:`_search`'s ``(q, record)``; derivatives by the implicit function theorem."""
+    return _search((arm, u, q0, opt))
 
 
-@eqx.filter_jit
-def _equilibrium(arm, u, q0, opt):
-    adjoint = optx.ImplicitAdjoint(linear_solver=lx.LU())
-    return adjoint.apply(_search, _rewrite, (arm, u, q0, opt), frozenset())
+@_root.def_jvp
+def _root_jvp(primals, tangents):
+    """``q' = -(dr/dq)^{-1} (dr/d(arm, u) . (arm', u'))`` at the root (none from ``q0``)."""
+    arm, u, q0, opt = primals
+    t_arm, t_u = tangents[:2]
+    q, search = _root(arm, u, q0, opt)
+    none = jax.tree.map(lambda _: None, search)
+    one = jnp.ones((), q.dtype)
+    if t_arm is None and t_u is None:
+        return (q, search), (None, none)
+    _, t_r = eqx.filter_jvp(lambda arm, u: _residual(q, (arm, u, one)), (arm, u), (t_arm, t_u))
+    dr_dq = jax.jacfwd(lambda y: _residual(y, (arm, u, one)))(q)
+    t_q = -jnp.linalg.solve(dr_dq, t_r)  # an LU solve JAX transposes (no lineax check)
+    return (q, search), (t_q, none)
+
+
+_equilibrium = eqx.filter_jit(_root)
 
 
 def _info(arm, u, q, search: _Search) -> EquilibriumInfo:

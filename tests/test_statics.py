@@ -111,7 +111,9 @@ def test_gradients_match_central_differences():
     @jax.jit  # one compilation for the four difference quotients
     def tip(young, fy):
         arm = eqx.tree_at(lambda a: (a.young, a.tip_force), base, (young, jnp.array([0.0, fy, 0.0])))
-        return ss.tip_pose(arm, ss.equilibrium(arm))[:2, 3]
+        # throw=False: no host callback, so the persistent cache keeps the program (a
+        # failure would be NaN, which the comparisons below reject)
+        return ss.tip_pose(arm, ss.equilibrium(arm, throw=False))[:2, 3]
 
     E0, F0 = float(base.young), 10.0
     dE, dF = jax.jacfwd(tip, argnums=(0, 1))(E0, F0)
@@ -125,6 +127,22 @@ def test_gradients_match_central_differences():
     # Reverse mode through the implicit function theorem agrees with forward mode.
     gF = jax.grad(lambda fy: tip(E0, fy)[1])(F0)
     assert float(gF) == pytest.approx(float(dF[1]), rel=1e-10)
+
+
+def test_derivative_programs_call_no_host_callback():
+    """The implicit-function-theorem derivatives, forward and reverse, compile to programs
+    without a host callback (JAX's persistent cache never keeps a program with one); so
+    does the solve itself with ``throw=False``."""
+    base = _arm(force=10.0)
+
+    def tip_y(fy):
+        arm = eqx.tree_at(lambda a: a.tip_force, base, jnp.array([0.0, fy, 0.0]))
+        return ss.tip_pose(arm, ss.equilibrium(arm, throw=False))[1, 3]
+
+    for f in (tip_y, jax.grad(tip_y), jax.jacfwd(tip_y)):
+        program = jax.jit(f).lower(10.0).as_text()
+        assert "while" in program  # the search is in it
+        assert "callback" not in program
 
 
 @pytest.mark.slow
