@@ -64,6 +64,7 @@ class SharedSlowProbe(SlowProbe):
     slow_terms = ("mass_matrix",)  # formed once for both layers at a slow instant
 
 
+@pytest.mark.slow
 def test_a_slow_layer_samples_at_slow_instants_only_and_reads_the_same_model():
     """A new two-rate controller: its slow layer runs at the slow instants only (the
     held time), before the fast layer, on the same state; declaring what it reads

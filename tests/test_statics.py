@@ -129,17 +129,18 @@ def test_gradients_match_central_differences():
     assert float(gF) == pytest.approx(float(dF[1]), rel=1e-10)
 
 
+@pytest.mark.slow
 def test_derivative_programs_call_no_host_callback():
     """The implicit-function-theorem derivatives, forward and reverse, compile to programs
-    without a host callback (JAX's persistent cache never keeps a program with one); so
-    does the solve itself with ``throw=False``."""
+    without a host callback (JAX's persistent cache never keeps a program with one; each
+    holds the solve itself, with ``throw=False``)."""
     base = _arm(force=10.0)
 
     def tip_y(fy):
         arm = eqx.tree_at(lambda a: a.tip_force, base, jnp.array([0.0, fy, 0.0]))
         return ss.tip_pose(arm, ss.equilibrium(arm, throw=False))[1, 3]
 
-    for f in (tip_y, jax.grad(tip_y), jax.jacfwd(tip_y)):
+    for f in (jax.grad(tip_y), jax.jacfwd(tip_y)):
         program = jax.jit(f).lower(10.0).as_text()
         assert "while" in program  # the search is in it
         assert "callback" not in program

@@ -48,6 +48,7 @@ def test_tuning_reaches_the_lqr_gains():
     np.testing.assert_allclose(res.final_gains["kp"], 1 / np.sqrt(R), rtol=0.05)
     np.testing.assert_allclose(res.final_gains["kd"], np.sqrt(2 / np.sqrt(R)), rtol=0.05)
     assert res.gains["kp"].shape == (121,) and res.costs.shape == (121,)
+    assert res.grads["kp"].shape == (121,) and res.aux is None  # no has_aux
 
 
 def test_bad_gains_are_refused():
@@ -83,4 +84,3 @@ def test_aux_and_the_last_iterate_come_from_the_gradient_program(mode):
     assert res.costs[-1] == pytest.approx(float(J), rel=1e-12)
     for k in last:
         np.testing.assert_allclose(res.grads[k][-1], g[k] / last[k], rtol=1e-10)
-    assert tune(lambda g: cost(g)[0], {"kp": 5.0, "kd": 0.5}, steps=1, mode=mode).aux is None
