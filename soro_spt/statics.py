@@ -184,7 +184,7 @@ def _root_jvp(primals, tangents):
     q, search = _root(arm, u, q0, opt)
     none = jax.tree.map(lambda _: None, search)
     one = jnp.ones((), q.dtype)
-    if t_arm is None and t_u is None:
+    if not jax.tree.leaves((t_arm, t_u)):  # only q0 has a tangent: the root does not move
         return (q, search), (None, none)
     _, t_r = eqx.filter_jvp(lambda arm, u: _residual(q, (arm, u, one)), (arm, u), (t_arm, t_u))
     dr_dq = jax.jacfwd(lambda y: _residual(y, (arm, u, one)))(q)

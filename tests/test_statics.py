@@ -127,6 +127,11 @@ def test_gradients_match_central_differences():
     # Reverse mode through the implicit function theorem agrees with forward mode.
     gF = jax.grad(lambda fy: tip(E0, fy)[1])(F0)
     assert float(gF) == pytest.approx(float(dF[1]), rel=1e-10)
+    # The root does not depend on the starting point: no tangent from q0 alone.
+    q0 = ss.rest_strain(base)
+    _, dq = jax.jvp(lambda q0: ss.equilibrium(base, q0=q0, throw=False), (q0,),
+                    (jnp.ones_like(q0),))
+    np.testing.assert_array_equal(np.asarray(dq), 0.0)
 
 
 @pytest.mark.slow
