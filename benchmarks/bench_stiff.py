@@ -111,7 +111,8 @@ def _main(argv=None):
     if a.json:
         records.write_json(a.json, experiment="bench_stiff",
                            command=records.command_line("benchmarks.bench_stiff", argv),
-                           config=dict(pieces=a.pieces, t1=a.t1, period=a.period, controller=a.controller, hold=a.hold,
+                           config=dict(pieces=a.pieces, t1=a.t1, period=a.period,
+                                       controller=a.controller, hold=a.hold,
                                        kp=config["kp"], kd=config["kd"]),
                            rows=rows, units=dict(wall_time="s", compile_time="s",
                                                  final_state_error="max abs over (q, qd)"))

@@ -183,7 +183,7 @@ def _parse(argv):
                     help=f"controllers (default all: {' '.join(names)})")
     ap.add_argument("--values", type=cli.positive_int, default=None,
                     help="relative errors per parameter, -20 %% .. +20 %% (default 17; "
-                         "--quick 5)")
+                         "--quick 3)")
     ap.add_argument("--corners", action=argparse.BooleanOptionalAction, default=None,
                     help="the 16 corners of the box (default: yes; --quick: no)")
     ap.add_argument("--t1", type=cli.positive, default=None, metavar="S",
