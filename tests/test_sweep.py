@@ -306,26 +306,22 @@ def test_unreadable_metadata_is_rewritten(mapped, tmp_path):
     np.testing.assert_array_equal(res["x"], mapped["x"])
 
 
-def test_folder_from_chunk_numbered_layout_is_reused(reference, tmp_path):
+def test_folder_in_the_0_1_0_chunk_format_is_refused(reference, tmp_path):
     """Chunk files without member indices (chunk i = members [i cs, (i + 1) cs), the
-    chunk size recorded in sweep.json and part of the fingerprint) are reused."""
+    chunk size recorded in sweep.json and part of the fingerprint; version 0.1.0) are
+    no longer read: the folder is another sweep, refused, and nothing in it changes."""
     sw = tmp_path / "sw"
     sw.mkdir()
     p, cs = params(), 4
     old_fp = _fingerprint(p, {"metadata": META, "chunk_size": cs})
-    (sw / "sweep.json").write_text(json.dumps({"fingerprint": old_fp, "chunk_size": cs}))
+    record = json.dumps({"fingerprint": old_fp, "chunk_size": cs})
+    (sw / "sweep.json").write_text(record)
     for i in (0, 1):
         sl = slice(i * cs, (i + 1) * cs)
         np.savez(sw / f"chunk_{i:05d}.npz", __fingerprint__=np.array(old_fp),
                  **{k: np.asarray(v)[sl] for k, v in reference.items()})
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        res = _sweep_in(sw, chunk_size=3)
-    assert not [w for w in caught if "sweep" in str(w.message)]  # nothing ignored or rewritten
-    assert res.info["loaded_members"] == list(range(8))
-    assert res.info["computed_members"] == list(range(8, 15))
-    assert res.info["computed_chunks"] == [2, 3, 4]
-    np.testing.assert_allclose(res["x"], reference["x"], rtol=1e-12, atol=1e-14)
-    again = _sweep_in(sw, chunk_size=7)  # sweep.json now in the current form
-    assert again.info["computed_members"] == [] and again.info["loaded_chunks"] == [0, 1, 2, 3, 4]
-    assert json.loads((sw / "sweep.json").read_text())["fingerprint"] == _fingerprint(p, META)
+    stamps = {f: os.stat(sw / f).st_mtime_ns for f in os.listdir(sw)}
+    with pytest.raises(ValueError, match="holds a different sweep"):
+        _sweep_in(sw, chunk_size=3)
+    assert (sw / "sweep.json").read_text() == record
+    assert {f: os.stat(sw / f).st_mtime_ns for f in os.listdir(sw)} == stamps

@@ -150,9 +150,9 @@ def sweep(
 
     source, loaded, nxt, ignored = np.full(n, -1, np.int64), {}, 0, []
     if out_dir:
-        fp, legacy = _store.prepare_dir(out_dir, params, metadata, n)
+        fp = _store.prepare_dir(out_dir, params, metadata, n)
         if lead:
-            source, loaded, nxt, ignored = _store.scan_dir(out_dir, fp, legacy, n)
+            source, loaded, nxt, ignored = _store.scan_dir(out_dir, fp, n)
             if ignored:
                 warnings.warn(f"sweep: ignored unreadable or foreign chunk files in {out_dir!r}, "
                               f"their members are recomputed: {ignored}", stacklevel=2)
@@ -164,7 +164,7 @@ def sweep(
             decided = np.asarray(decided).astype(np.int64)
             source, nxt = decided[:n], int(decided[n])
             wanted = sorted(set(source[source >= 0].tolist()) - set(loaded))
-            loaded.update(_store.read_decided(out_dir, wanted, fp, legacy, n))
+            loaded.update(_store.read_decided(out_dir, wanted, fp, n))
 
     results: dict[str, np.ndarray] = {}
 

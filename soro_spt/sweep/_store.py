@@ -78,29 +78,20 @@ def read_record(meta_path):
 
 
 def prepare_dir(out_dir, params, metadata, n):
-    """Check (or write) ``sweep.json``; returns the fingerprint and, for a folder
-    whose chunk files predate the member indices, ``(fingerprint, chunk_size)``
-    of those files (else ``None``)."""
+    """Check (or write) ``sweep.json``; returns the sweep's fingerprint. A folder
+    whose ``sweep.json`` carries another fingerprint holds a different sweep and is
+    refused."""
     os.makedirs(out_dir, exist_ok=True)
     fp = fingerprint(params, metadata)
     meta_path = os.path.join(out_dir, META)
     old = read_record(meta_path)
-    legacy = None
     if old is not None and old.get("fingerprint") != fp:
-        cs = old.get("chunk_size")
-        # A folder written when the chunk size was part of the fingerprint (and
-        # chunk i held members [i cs, (i + 1) cs)): the same sweep, reused as such.
-        if (isinstance(cs, int) and cs > 0
-                and old.get("fingerprint") == fingerprint(
-                    params, {"metadata": metadata, "chunk_size": cs})):
-            legacy = (old["fingerprint"], cs)
-        else:
-            raise ValueError(
-                f"out_dir {out_dir!r} holds a different sweep (other parameters or metadata); "
-                f"expected fingerprint {fp[:12]}, found {str(old.get('fingerprint'))[:12]}. "
-                "Use a new folder or delete it.")
-    if jax.process_index() == 0 and (old is None or legacy is not None):
-        if old is None and os.path.exists(meta_path):
+        raise ValueError(
+            f"out_dir {out_dir!r} holds a different sweep (other parameters or metadata); "
+            f"expected fingerprint {fp[:12]}, found {str(old.get('fingerprint'))[:12]}. "
+            "Use a new folder or delete it.")
+    if jax.process_index() == 0 and old is None:
+        if os.path.exists(meta_path):
             warnings.warn(f"{meta_path!r} could not be read; it is rewritten, and only chunk "
                           "files carrying this sweep's fingerprint are reused", stacklevel=3)
         record = {
@@ -111,17 +102,11 @@ def prepare_dir(out_dir, params, metadata, n):
             "versions": versions(),
             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         }
-        if legacy is not None:
-            record["legacy_chunks"] = {"fingerprint": legacy[0], "chunk_size": legacy[1]}
-            record["created"] = old.get("created", record["created"])
         atomic_write(meta_path, lambda f: json.dump(record, f, indent=1, default=str), "w")
-    elif old is not None and "legacy_chunks" in old:
-        lc = old["legacy_chunks"]
-        legacy = (lc.get("fingerprint"), lc.get("chunk_size"))
-    return fp, legacy
+    return fp
 
 
-def read_chunk(path, number, fp, legacy, n):
+def read_chunk(path, fp, n):
     """``(member indices, results)`` of a chunk file of this sweep, or ``None`` for a
     file that cannot be read, is incomplete or belongs to another sweep: its
     members are recomputed, never trusted. Any read failure counts (truncated
@@ -130,13 +115,9 @@ def read_chunk(path, number, fp, legacy, n):
     try:
         with np.load(path, allow_pickle=False) as z:
             names = set(z.files)
-            stamp = str(z["__fingerprint__"])
-            if "__members__" in names and stamp == fp:
-                idx = np.asarray(z["__members__"])
-            elif "__members__" not in names and legacy is not None and stamp == legacy[0]:
-                idx = np.arange(number * legacy[1], min(n, (number + 1) * legacy[1]))
-            else:
+            if "__members__" not in names or str(z["__fingerprint__"]) != fp:
                 return None
+            idx = np.asarray(z["__members__"])
             res = {k: np.asarray(z[k]) for k in names if not k.startswith("__")}
     except Exception:  # noqa: BLE001 - every read failure means "recompute"
         return None
@@ -147,7 +128,7 @@ def read_chunk(path, number, fp, legacy, n):
     return idx.astype(np.int64), res
 
 
-def scan_dir(out_dir, fp, legacy, n):
+def scan_dir(out_dir, fp, n):
     """Process 0's view of the folder: ``source[i]`` = number of a readable chunk
     file holding member ``i`` (-1: missing), the loaded files, the next free
     chunk number and the names of the files ignored."""
@@ -160,7 +141,7 @@ def scan_dir(out_dir, fp, legacy, n):
     source = np.full(n, -1, np.int64)
     loaded, ignored, keys = {}, [], None
     for number, name in numbered:
-        got = read_chunk(os.path.join(out_dir, name), number, fp, legacy, n)
+        got = read_chunk(os.path.join(out_dir, name), fp, n)
         if got is not None and keys is not None and set(got[1]) != keys:
             got = None  # written by another member function under the same metadata
         if got is None:
@@ -182,13 +163,13 @@ def write_chunk(out_dir, number, results, members, fp):
     atomic_write(os.path.join(out_dir, CHUNK.format(number)), lambda f: np.savez(f, **arrays))
 
 
-def read_decided(out_dir, numbers, fp, legacy, n):
+def read_decided(out_dir, numbers, fp, n):
     """The chunk files process 0 chose, read by another process; a file it cannot
     read means the folder is not shared."""
     loaded = {}
     for number in numbers:
         path = os.path.join(out_dir, CHUNK.format(number))
-        got = read_chunk(path, number, fp, legacy, n)
+        got = read_chunk(path, fp, n)
         if got is None:
             raise RuntimeError(
                 f"chunk file {path!r} could not be read by process {jax.process_index()}: "
