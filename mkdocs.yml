@@ -91,4 +91,5 @@ nav:
       - notebook/2026-12-15-stiff-solver.md
       - notebook/2026-12-20-gradient-cost.md
       - notebook/2026-12-20-scheduled-path.md
+      - notebook/2026-12-20-sweep-throughput.md
       - notebook/2026-12-20-test-suite.md
