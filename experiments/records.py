@@ -28,12 +28,6 @@ __all__ = ["SCHEMA", "UNITS", "SETTLING_BAND", "SETTLING_MIN_DWELL", "clean", "w
            "command_line", "settling_time", "peak_torque", "metrics", "run_row",
            "evaluation_weights", "time_to"]
 
-#: The settling rule of every experiment: inside ``SETTLING_BAND`` times the initial
-#: error until the end of the run, and for at least ``SETTLING_MIN_DWELL`` seconds
-#: (an oscillation passing through the band near the end is not settling).
-SETTLING_BAND = 0.02
-SETTLING_MIN_DWELL = 2.0
-
 SCHEMA = 1
 
 #: Units of the quantities that appear in rows (a row key not listed is dimensionless
@@ -107,83 +101,17 @@ def write_json(path, *, experiment: str, command: str, config: dict, rows: list,
 
 
 # ---------------------------------------------------------------- measures of a run
+# One implementation, in the library (soro_spt.analysis.metrics), re-exported here for
+# the programs; resolved on first use, so that importing this module does not import
+# JAX before experiments.cli.start_jax has configured it.
 
-def settling_time(sol, reference, band: float = SETTLING_BAND,
-                  min_dwell: float = SETTLING_MIN_DWELL):
-    """:func:`soro_spt.measures.settling_time` under the experiments' rule (pure JAX)."""
-    from soro_spt import measures
-
-    return measures.settling_time(sol, reference, band, min_dwell)
-
-
-def peak_torque(sol):
-    """``max |u_i|`` over the run's finite samples (pure JAX; ``nan`` if none is finite)."""
-    import jax.numpy as jnp
-
-    u = jnp.abs(sol.u)
-    m = jnp.max(jnp.where(jnp.isfinite(u), u, -jnp.inf))
-    return jnp.where(jnp.isfinite(m), m, jnp.nan)
+_FROM_ANALYSIS = ("SETTLING_BAND", "SETTLING_MIN_DWELL", "settling_time", "peak_torque",
+                  "metrics", "run_row", "evaluation_weights", "time_to")
 
 
-def metrics(sol, reference, band: float = SETTLING_BAND, min_dwell: float = SETTLING_MIN_DWELL):
-    """``{settling_time, final_error, peak_torque}`` of a run (pure JAX: compute it inside
-    the compiled simulation to avoid compiling each measure on its own)."""
-    from soro_spt import measures
+def __getattr__(name):
+    if name in _FROM_ANALYSIS:
+        from soro_spt import analysis
 
-    return dict(settling_time=settling_time(sol, reference, band, min_dwell),
-                final_error=measures.final_error(sol, reference), peak_torque=peak_torque(sol))
-
-
-def evaluation_weights(sol):
-    """Per-period cost in dynamics evaluations, roughly: the sample (with the solver's first
-    stage, from the sample's terms or its own) + 6 per Dopri5 step."""
-    import numpy as np
-
-    return 2.0 + 6.0 * np.asarray(sol.num_steps, float)
-
-
-def time_to(sol, t, wall):
-    """Wall time spent before simulated time ``t``: ``wall`` times the fraction of the
-    dynamics evaluations (from the per-period step counts) spent before ``t``."""
-    import numpy as np
-
-    if t is None or not np.isfinite(t):
-        return None
-    w = evaluation_weights(sol)
-    ts = np.asarray(sol.ts)[:-1]
-    return float(wall * w[ts < t].sum() / w.sum())
-
-
-def run_row(sol, reference, compile_time=None, run_time=None, *, band: float = SETTLING_BAND,
-            min_dwell: float = SETTLING_MIN_DWELL, measured=None, **labels) -> dict:
-    """The numbers of one concrete run: ``labels`` first, then status, settling time
-    (``None`` when it never settles), final error, peak torque, steps, timings and the
-    wall time to settle. ``measured``: :func:`metrics` already computed (same rule)."""
-    import numpy as np
-
-    from soro_spt.simulate import STATUS_MESSAGES
-
-    def num(x):
-        v = float(x)
-        return v if np.isfinite(v) else None
-
-    m = metrics(sol, reference, band, min_dwell) if measured is None else measured
-    status = int(sol.status)
-    settle = num(m["settling_time"])
-    steps = np.asarray(sol.num_steps)
-    row = dict(labels)
-    row.update(status=status, status_message=STATUS_MESSAGES.get(status, "unknown"),
-               settling_time=settle, final_error=num(m["final_error"]),
-               peak_torque=num(m["peak_torque"]), horizon=float(sol.ts[-1]),
-               periods=int(steps.size), integrator_steps=int(steps.sum()),
-               max_steps_per_period=int(steps.max()), compile_time=compile_time,
-               run_time=run_time,
-               wall_time=time_to(sol, settle, run_time) if run_time is not None else None)
-    if status != 0:
-        row["failure_time"] = num(sol.failure_time)
-    if sol.num_slow_steps is not None:
-        row["slow_integrator_steps"] = int(np.asarray(sol.num_slow_steps).sum())
-    if sol.eps is not None:
-        eps = np.asarray(sol.eps)
-        row["eps_range"] = [float(eps.min()), float(eps.max())]
-    return row
+        return getattr(analysis, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,6 +1,6 @@
 """The import graph follows the data flow, and no private name crosses a module.
 
-Arm -> kinematics -> dynamics -> control -> simulate -> measures -> sweep/tune ->
+Arm -> kinematics -> dynamics -> control -> simulate -> measures -> analysis -> sweep/tune ->
 experiments: a module may import only from its own layer or below. A new module
 must be placed in ``LAYERS`` (that is the point: say where it sits).
 """
@@ -21,6 +21,7 @@ LAYERS = {
     "soro_spt.control": 4,
     "soro_spt.simulate": 5,
     "soro_spt.measures": 6,
+    "soro_spt.analysis": 6.5,
     "soro_spt.sweep": 7, "soro_spt.tune": 7,
     "soro_spt.plotting": 8,
     "soro_spt": 9,  # the package's __init__ re-exports everything

@@ -1,0 +1,41 @@
+"""Analyses of closed-loop runs: the sampled loop linearised at its equilibrium, runs
+continued until they settle, the measures every experiment reports, model-error boxes.
+
+Above :mod:`soro_spt.simulate` and :mod:`soro_spt.measures`, below the programs
+(``experiments/``): what a program computes besides parsing and printing lives here.
+"""
+
+from .linearise import PeriodMap, period_map, spectral_radius
+from .metrics import (
+    SETTLING_BAND,
+    SETTLING_MIN_DWELL,
+    evaluation_weights,
+    metrics,
+    peak_torque,
+    run_row,
+    settling_time,
+    time_to,
+)
+from .model_error import ERROR_PARAMETERS, box_corners, box_members, model_arm
+from .runs import join, restarted, simulate_until
+
+__all__ = [
+    "PeriodMap",
+    "period_map",
+    "spectral_radius",
+    "SETTLING_BAND",
+    "SETTLING_MIN_DWELL",
+    "settling_time",
+    "peak_torque",
+    "metrics",
+    "run_row",
+    "evaluation_weights",
+    "time_to",
+    "ERROR_PARAMETERS",
+    "model_arm",
+    "box_members",
+    "box_corners",
+    "simulate_until",
+    "join",
+    "restarted",
+]

@@ -1,0 +1,196 @@
+r"""The sampled closed loop linearised at its equilibrium: the Jacobian of one slow
+period of :func:`soro_spt.simulate`.
+
+The state of the sampled loop at a slow instant is ``z = (q, qd, v)``, ``v`` the
+inexact leaves of the controller's held pytree; one slow period of the real closed loop
+(``simulate(..., t1=h_s, q0=q, qd0=qd, held0=v)``, every setting as given, the held
+clock restarted) maps it to ``z+ = P(z)``. :func:`period_map` finds the fixed point
+``z* = P(z*)`` next to the target (the set point at rest, the held values after one
+period there; Newton's method on ``P`` when that is not yet a fixed point, e.g. the
+integral states of a controller with a wrong model) and ``dP/dz`` there by
+``jax.jacfwd`` through the simulator (``differentiation="forward"``). The sampled loop
+is locally stable at ``z*`` iff :func:`spectral_radius` ``< 1``.
+
+At ``z*`` exactly the solver's error estimate is zero, so its step-size control takes
+one step per period and the forward-mode tangent would be that step's (the
+integrator's stability function, not the arm's flow). The Jacobian is therefore the
+mean of the Jacobians at ``z* + d`` and ``z* - d`` (``d``: ``step`` times
+``max(1, |z*|)`` with alternating signs), where the steps resolve the perturbation:
+the first-order change of the Jacobian cancels, the error is ``O(step^2)``.
+"""
+
+from __future__ import annotations
+
+import typing
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from ..arm import Arm
+from ..control.protocol import Controller
+from ..simulate import simulate
+from .runs import restarted
+
+__all__ = ["PeriodMap", "period_map", "spectral_radius"]
+
+
+class PeriodMap(typing.NamedTuple):
+    """The linearised one-slow-period map of a sampled closed loop.
+
+    ``jacobian``: ``dz+/dz`` at ``z`` (square, ``2n + len(v)``); ``z``: the fixed point
+    ``(q, qd, v)``; ``residual``: ``max |P(z) - z|`` there; ``n``: the arm's degrees of
+    freedom; ``unravel``: held vector ``v`` -> the controller's held pytree (as
+    ``simulate(..., held0=)`` takes it); ``steps``: integrator steps of the period at
+    ``z + d``.
+    """
+
+    jacobian: np.ndarray
+    z: np.ndarray
+    residual: float
+    n: int
+    unravel: typing.Callable
+    steps: int
+
+    @property
+    def held(self):
+        """The held pytree at the fixed point."""
+        return self.unravel(jnp.asarray(self.z[2 * self.n:]))
+
+    @property
+    def spectral_radius(self) -> float:
+        return spectral_radius(self.jacobian)[0]
+
+
+def spectral_radius(J):
+    """The spectral radius of a square matrix and the eigenvalue that attains it.
+
+    **Arguments:** ``J``: a square matrix (e.g. :attr:`PeriodMap.jacobian`).
+
+    **Returns:** ``(max |lambda|, lambda)`` (a float and a complex).
+    """
+    J = np.asarray(J)
+    if J.ndim != 2 or J.shape[0] != J.shape[1] or J.size == 0:
+        raise ValueError(f"spectral_radius: J must be a non-empty square matrix, got shape "
+                         f"{J.shape}")
+    ev = np.linalg.eigvals(J)
+    k = int(np.argmax(np.abs(ev)))
+    return float(np.abs(ev[k])), complex(ev[k])
+
+
+@eqx.filter_jit
+def _map_and_jacobian(arm, model, controller, reference, z, template, settings):
+    """``(P(z), dP/dz, steps, status)`` of one slow period. One program per static
+    settings, controller structure and arm shape: the gains, the arms' parameters, the
+    held template's arrays and ``z`` are traced (``settings``: ``(name, value)`` pairs)."""
+    settings = dict(settings)
+    n = arm.dof
+    dyn, rest = eqx.partition(template, eqx.is_inexact_array)
+    _, unravel = ravel_pytree(dyn)
+
+    def period(z):
+        q, qd, v = z[:n], z[n:2 * n], z[2 * n:]
+        sol = simulate(arm, controller, reference, q0=q, qd0=qd,
+                       held0=eqx.combine(unravel(v), rest), model=model, throw=False,
+                       differentiation="forward", **settings)
+        out = restarted(sol.held, settings["t1"])
+        w, _ = ravel_pytree(eqx.filter(out, eqx.is_inexact_array))
+        Pz = jnp.concatenate([sol.q[-1], sol.qd[-1], w])
+        return Pz, (Pz, jnp.sum(sol.num_steps), sol.status)
+
+    J, (Pz, steps, status) = jax.jacfwd(period, has_aux=True)(z)
+    return Pz, J, steps, status
+
+
+def _check(arm, controller, reference, h_fast, slow_every, step):
+    if not isinstance(arm, Arm):
+        raise TypeError(f"period_map: arm must be a soro_spt.Arm, got {type(arm).__name__}")
+    if not isinstance(controller, Controller):
+        raise TypeError(f"period_map: controller must be a soro_spt.control.Controller, got "
+                        f"{type(controller).__name__}")
+    if not (isinstance(h_fast, (int, float)) and h_fast > 0):
+        raise ValueError(f"period_map: h_fast must be a number > 0 (s), got {h_fast!r}")
+    if not (isinstance(slow_every, int) and not isinstance(slow_every, bool) and slow_every >= 1):
+        raise ValueError(f"period_map: slow_every must be an integer >= 1, got {slow_every!r}")
+    if not (isinstance(step, float) and 0 < step < 1e-2):
+        raise ValueError(f"period_map: step must be a float in (0, 0.01), got {step!r}")
+    if not callable(reference):
+        raise TypeError(f"period_map: reference must be a set point (t -> (q^d, qd^d, "
+                        f"qdd^d)), got {type(reference).__name__}")
+    r0, r1 = reference(0.0), reference(h_fast * slow_every)
+    if not all(np.allclose(np.asarray(a), np.asarray(b)) for a, b in zip(r0, r1)) or \
+            np.any(np.asarray(r0[1]) != 0) or np.any(np.asarray(r0[2]) != 0):
+        raise ValueError("period_map: reference must be a set point (constant q^d, zero "
+                         "rates): the loop is linearised at a fixed point")
+
+
+def period_map(arm, controller, reference, *, h_fast: float, slow_every: int = 1,
+               hold: str = "acceleration", model=None, held=None, step: float = 1e-5,
+               newton_steps: int = 4, tolerance: float = 1e-9, rtol: float = 1e-10,
+               atol: float = 1e-12, max_steps: int = 16384, **settings) -> PeriodMap:
+    """The closed loop's one-slow-period map linearised at its fixed point (module
+    docstring).
+
+    **Arguments:**
+
+    - ``arm``, ``controller``, ``reference`` (a set point), ``h_fast``, ``slow_every``,
+      ``hold``, ``model``: as :func:`soro_spt.simulate`; ``settings``: its other
+      keywords (``plant``, ``solver``, ``u_max``, ...; not ``t1``, ``q0``, ``qd0``,
+      ``held0``). ``rtol``, ``atol``, ``max_steps``: its solver's, tight by default (the
+      Jacobian is only as good as the steps that resolve ``step``).
+    - ``held``: the held pytree at the start of a period to begin the search from
+      (default: after one period at the target from ``controller.init``).
+    - ``step``: relative size of the two-sided perturbation ``d``; ``newton_steps``:
+      Newton iterations at most; ``tolerance``: ``max |P(z) - z|`` that is a fixed point.
+
+    **Returns:** a :class:`PeriodMap`.
+    """
+    _check(arm, controller, reference, h_fast, slow_every, step)
+    clash = sorted({"t1", "q0", "qd0", "held0", "throw", "differentiation"} & set(settings))
+    if clash:
+        raise ValueError(f"period_map: {clash} are set by the linearisation (one slow period "
+                         f"from the state being linearised)")
+    if not (isinstance(newton_steps, int) and newton_steps >= 0):
+        raise ValueError(f"period_map: newton_steps must be an integer >= 0, got "
+                         f"{newton_steps!r}")
+    h_s = float(h_fast) * slow_every
+    cfg = dict(settings, t1=h_s, h_fast=float(h_fast), slow_every=slow_every, hold=hold,
+               rtol=rtol, atol=atol, max_steps=max_steps)
+    frozen = tuple(sorted(cfg.items(), key=lambda kv: kv[0]))
+    q_d = jnp.asarray(reference(0.0)[0])
+    zero = jnp.zeros_like(q_d)
+    if held is None:  # one period of samples at the target
+        first = eqx.filter_jit(lambda a, m, c: simulate(
+            a, c, reference, q0=q_d, qd0=zero, model=m, throw=False, **cfg))(arm, model,
+                                                                               controller)
+        held = restarted(first.held, h_s)
+    dyn, rest = eqx.partition(held, eqx.is_inexact_array)
+    v, unravel = ravel_pytree(dyn)
+    n = arm.dof
+    z = np.concatenate([np.asarray(q_d), np.zeros(n), np.asarray(v)])
+    signs = np.where(np.arange(z.size) % 2 == 0, 1.0, -1.0)
+
+    def evaluate(z):
+        d = step * np.maximum(1.0, np.abs(z)) * signs
+        outs = [_map_and_jacobian(arm, model, controller, reference, jnp.asarray(z + s * d),
+                                  held, frozen) for s in (1, -1)]
+        bad = [int(o[3]) for o in outs if int(o[3]) != 0]
+        if bad:
+            raise RuntimeError(f"period_map: the period's simulation failed (status {bad[0]}); "
+                               f"raise max_steps or check the loop")
+        Pz = 0.5 * (np.asarray(outs[0][0]) + np.asarray(outs[1][0]))
+        J = 0.5 * (np.asarray(outs[0][1]) + np.asarray(outs[1][1]))
+        return Pz, J, int(outs[0][2])
+
+    Pz, J, steps = evaluate(z)
+    residual = float(np.abs(Pz - z).max())
+    for _ in range(newton_steps):
+        if residual <= tolerance:
+            break
+        z = z - np.linalg.solve(J - np.eye(z.size), Pz - z)
+        Pz, J, steps = evaluate(z)
+        residual = float(np.abs(Pz - z).max())
+    return PeriodMap(jacobian=J, z=z, residual=residual, n=n,
+                     unravel=lambda w: eqx.combine(unravel(jnp.asarray(w)), rest), steps=steps)

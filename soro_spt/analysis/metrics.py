@@ -1,0 +1,152 @@
+"""The measures every experiment reports, under one settling rule.
+
+:func:`settling_time` (inside ``SETTLING_BAND`` of the initial error until the end, for
+at least ``SETTLING_MIN_DWELL`` s), :func:`peak_torque`, :func:`metrics` (the three in
+pure JAX, to compute inside a compiled run or a sweep member) and :func:`run_row` (the
+numbers of one concrete run, for tables and JSON).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from .. import measures
+from ..simulate import STATUS_MESSAGES
+
+__all__ = ["SETTLING_BAND", "SETTLING_MIN_DWELL", "settling_time", "peak_torque", "metrics",
+           "run_row", "evaluation_weights", "time_to"]
+
+#: The settling rule of every experiment: inside ``SETTLING_BAND`` times the initial
+#: error until the end of the run, and for at least ``SETTLING_MIN_DWELL`` seconds
+#: (an oscillation passing through the band near the end is not settling).
+SETTLING_BAND = 0.02
+SETTLING_MIN_DWELL = 2.0
+
+
+def _check_rule(band, min_dwell):
+    if not (isinstance(band, (int, float)) and 0 < band < 1):
+        raise ValueError(f"band must be a number in (0, 1) (a fraction of the initial "
+                         f"error), got {band!r}")
+    if not (isinstance(min_dwell, (int, float)) and min_dwell >= 0):
+        raise ValueError(f"min_dwell must be a number >= 0 (seconds), got {min_dwell!r}")
+
+
+def _check_solution(sol, who):
+    missing = [k for k in ("ts", "q", "u", "status") if not hasattr(sol, k)]
+    if missing:
+        raise TypeError(f"{who}: sol must be a soro_spt.Solution (or have ts, q, qd, u, "
+                        f"status), got {type(sol).__name__} without {', '.join(missing)}")
+
+
+def settling_time(sol, reference, band: float = SETTLING_BAND,
+                  min_dwell: float = SETTLING_MIN_DWELL):
+    """:func:`soro_spt.measures.settling_time` under the experiments' rule (pure JAX).
+
+    **Arguments:** ``sol``: a :class:`~soro_spt.Solution`; ``reference``: its set point;
+    ``band``: the fraction of the initial error; ``min_dwell``: seconds inside the band
+    at the end at least.
+
+    **Returns:** the first time after which the error stays inside the band to the end
+    (``inf`` if never or not for ``min_dwell`` s; ``nan`` for a failed run).
+    """
+    _check_solution(sol, "settling_time")
+    _check_rule(band, min_dwell)
+    return measures.settling_time(sol, reference, band, min_dwell)
+
+
+def peak_torque(sol):
+    """``max |u_i|`` over the run's finite samples (pure JAX).
+
+    **Arguments:** ``sol``: a :class:`~soro_spt.Solution`.
+
+    **Returns:** a scalar, ``nan`` if no sample is finite.
+    """
+    _check_solution(sol, "peak_torque")
+    u = jnp.abs(sol.u)
+    m = jnp.max(jnp.where(jnp.isfinite(u), u, -jnp.inf))
+    return jnp.where(jnp.isfinite(m), m, jnp.nan)
+
+
+def metrics(sol, reference, band: float = SETTLING_BAND,
+            min_dwell: float = SETTLING_MIN_DWELL) -> dict:
+    """The three numbers every experiment reports of a run (pure JAX: compute them
+    inside the compiled simulation rather than compiling each measure on its own).
+
+    **Arguments:** as :func:`settling_time`.
+
+    **Returns:** ``{settling_time, final_error, peak_torque}`` (scalars; ``nan`` settling
+    and final error for a failed run).
+    """
+    return dict(settling_time=settling_time(sol, reference, band, min_dwell),
+                final_error=measures.final_error(sol, reference), peak_torque=peak_torque(sol))
+
+
+def evaluation_weights(sol) -> np.ndarray:
+    """Per-period cost in dynamics evaluations, roughly: the sample (with the solver's
+    first stage, from the sample's terms or its own) + 6 per Dopri5 step.
+
+    **Arguments:** ``sol``: a concrete :class:`~soro_spt.Solution`.
+
+    **Returns:** ``(n,)`` floats.
+    """
+    _check_solution(sol, "evaluation_weights")
+    return 2.0 + 6.0 * np.asarray(sol.num_steps, float)
+
+
+def time_to(sol, t, wall):
+    """Wall time spent before simulated time ``t``: ``wall`` times the share of the
+    dynamics evaluations (:func:`evaluation_weights`) spent before ``t``.
+
+    **Arguments:** ``sol``: a concrete run; ``t``: simulated time (s) or ``None``;
+    ``wall``: the run's wall time (s).
+
+    **Returns:** seconds, or ``None`` when ``t`` is ``None`` or not finite.
+    """
+    if t is None or not np.isfinite(t):
+        return None
+    w = evaluation_weights(sol)
+    ts = np.asarray(sol.ts)[:-1]
+    return float(wall * w[ts < t].sum() / w.sum())
+
+
+def _number(x):
+    v = float(x)
+    return v if np.isfinite(v) else None
+
+
+def run_row(sol, reference, compile_time=None, run_time=None, *, band: float = SETTLING_BAND,
+            min_dwell: float = SETTLING_MIN_DWELL, measured=None, **labels) -> dict:
+    """The numbers of one concrete run, for a table row or JSON.
+
+    **Arguments:** ``sol``, ``reference``, ``band``, ``min_dwell``: as :func:`metrics`;
+    ``compile_time``, ``run_time``: wall times (s) or ``None``; ``measured``:
+    :func:`metrics` of this run already computed (the same rule); ``labels``: put first.
+
+    **Returns:** a dict: ``labels``, then status and its message, settling time
+    (``None`` when it never settles), final error, peak torque, horizon, periods,
+    integrator steps, timings and the wall time to settle; ``failure_time`` when it
+    failed, ``slow_integrator_steps`` for the decomposed plant.
+    """
+    _check_solution(sol, "run_row")
+    m = metrics(sol, reference, band, min_dwell) if measured is None else measured
+    status = int(sol.status)
+    settle = _number(m["settling_time"])
+    steps = np.asarray(sol.num_steps)
+    row = dict(labels)
+    row.update(status=status, status_message=STATUS_MESSAGES.get(status, "unknown"),
+               settling_time=settle, final_error=_number(m["final_error"]),
+               peak_torque=_number(m["peak_torque"]), horizon=float(sol.ts[-1]),
+               periods=int(steps.size), integrator_steps=int(steps.sum()),
+               max_steps_per_period=int(steps.max()), compile_time=compile_time,
+               run_time=run_time,
+               wall_time=time_to(sol, settle, run_time) if run_time is not None else None)
+    if status != 0:
+        row["failure_time"] = _number(sol.failure_time)
+    if getattr(sol, "num_slow_steps", None) is not None:
+        row["slow_integrator_steps"] = int(np.asarray(sol.num_slow_steps).sum())
+    eps = getattr(sol, "records", {}).get("eps") if hasattr(sol, "records") else None
+    if eps is not None:
+        eps = np.asarray(eps)
+        row["eps_range"] = [float(eps.min()), float(eps.max())]
+    return row
