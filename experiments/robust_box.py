@@ -17,15 +17,14 @@ to the configuration's set point. The controller's gains are designed on its mod
 Prints per member: status, final error, settling time (2 % of the initial error,
 held for >= 2 s to the end), peak error and peak torque; a summary line (members
 settled, slowest settling, worst final error). ``--spectral-radius``: the spectral
-radius of the linearised closed loop over one slow period at the target (Jacobian
-of the one-period ``simulate`` map in (q, qd, integral states), the integrals at their
-fixed point for the member's model; other controllers: the exact model only),
-instead of the runs.
+radius of the linearised closed loop over one slow period at its fixed point next to
+the target (soro_spt.analysis.period_map: the Jacobian of one period of ``simulate``
+in (q, qd, held values) by ``jax.jacfwd``; the integral states at their fixed point
+for the member's model), instead of the runs.
 """
 
 from __future__ import annotations
 
-import itertools
 import time
 
 from experiments import cli, paper, records
@@ -33,7 +32,7 @@ from experiments import cli, paper, records
 NAME = "robust_box"
 EXPERIMENTS = {1: paper.EXPERIMENT_1, 2: paper.EXPERIMENT_2}
 #: Relative model errors of the box: Young's modulus, viscosity, density, tip load.
-DELTAS = dict(young=0.2, viscosity=0.2, density=0.1, tip=0.1)
+DELTAS = dict(young=0.2, viscosity=0.2, density=0.1, tip_force=0.1)
 GROUPS = ("nominal", "singles", "corners")
 SOLVER = dict(rtol=1e-6, atol=1e-8, max_steps=4096)
 #: Design choices among the gains (static: a new program for each value).
@@ -43,34 +42,11 @@ QUICK_COST = ("experiment 1, the exact model and the two density errors only; 25
 
 
 def members(groups=GROUPS):
-    """``[(name, {young, viscosity, density, tip}: relative error)]`` of the chosen groups."""
-    zero = dict.fromkeys(DELTAS, 0.0)
-    out = []
-    if "nominal" in groups:
-        out.append(("exact", dict(zero)))
-    if "singles" in groups:
-        for key, d in DELTAS.items():
-            for sign in (1, -1):
-                out.append((f"{key} {'+-'[sign < 0]}{100 * d:g}%", dict(zero, **{key: sign * d})))
-    if "corners" in groups:
-        for signs in itertools.product((1, -1), repeat=len(DELTAS)):
-            name = "corner " + "".join("+-"[s < 0] for s in signs)
-            out.append((name, {k: s * d for (k, d), s in zip(DELTAS.items(), signs)}))
-    return out
+    """``[(name, {young, viscosity, density, tip_force}: relative error)]`` of the chosen
+    groups (:func:`soro_spt.analysis.box_members` of :data:`DELTAS`)."""
+    from soro_spt.analysis import box_members
 
-
-def model_arm(pieces, delta):
-    """The controller's model: the paper arm with relative errors ``delta`` (traceable)."""
-    import jax.numpy as jnp
-
-    import soro_spt
-
-    nominal = soro_spt.paper_arm(pieces)
-    tip = nominal.tip_force * (1 + delta["tip"])
-    return soro_spt.paper_arm(pieces, young=nominal.young * (1 + delta["young"]),
-                              viscosity=nominal.viscosity * (1 + delta["viscosity"]),
-                              density=nominal.density * (1 + delta["density"]),
-                              tip_force=jnp.asarray(tip))
+    return box_members(DELTAS, groups)
 
 
 def _arguments():
@@ -113,10 +89,9 @@ def _gains(items):
 
 
 def _controller(name, cfg, partition, gains, model):
-    from experiments import controllers
+    from experiments.robustness import controller_for
 
-    extra = dict(model=model) if name == "robust" else {}
-    return controllers.make(name, cfg, partition, **extra, **gains)
+    return controller_for(name, cfg, partition, model, **gains)
 
 
 def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every):
@@ -127,6 +102,7 @@ def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every):
 
     import soro_spt
     from soro_spt import measures
+    from soro_spt.analysis import metrics, model_arm
 
     arm, partition, ref = paper.setup(cfg)
     batch = {k: jnp.asarray([d[k] for d in deltas]) for k in DELTAS}
@@ -140,7 +116,7 @@ def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every):
         ctrl = _controller(name, cfg, partition, dict(choices, **numbers), model)
         sol = soro_spt.simulate(arm, ctrl, ref, t1=t1, h_fast=h_fast, slow_every=slow_every,
                                 hold=hold, model=model, throw=False, **SOLVER)
-        m = records.metrics(sol, ref)
+        m = metrics(sol, ref)
         return dict(m, status=sol.status, peak_error=jnp.max(measures.strain_error(sol, ref)),
                     steps=jnp.sum(sol.num_steps), failure_time=sol.failure_time)
 
@@ -155,80 +131,20 @@ def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every):
     return out, compile_time, time.perf_counter() - t0
 
 
-#: Tolerances of the one-period map in ``--spectral-radius``: tight, so that the central
-#: differences (relative step ``FD_STEP``) see the map and not the step-size control.
-FD_SOLVER = dict(rtol=1e-11, atol=1e-13, max_steps=16384)
-FD_STEP = 1e-5
-
-
 def spectral_radii(name, cfg, deltas, gains, *, h_fast, slow_every):
-    """Spectral radius of the linearised one-slow-period map at the target, per member.
+    """Spectral radius of the one-slow-period map at its fixed point next to the target,
+    torque held, per member (:func:`soro_spt.analysis.period_map`: the integral states
+    at their fixed point for the member's model)."""
+    from soro_spt.analysis import model_arm, period_map
 
-    The map: ``(q, qd)`` (and the robust regulator's integrals ``xi_f``, ``xi_s``) at a
-    slow sample to the same at the next, torque held (integrals: last samples one
-    period before, at their fixed point for the member's model). Its Jacobian by
-    central differences (forward-mode AD does not pass diffrax's checkpointed adjoint;
-    reverse mode compiles for many minutes), all ``2 n`` perturbed runs as one vmapped
-    batch. Controllers without integral action have their equilibrium at the target only
-    with the exact model.
-    """
-    import equinox as eqx
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    import soro_spt
-    from soro_spt.control import RobustHeld
-    from soro_spt.partition import split
-    from soro_spt.terms import ModelTerms
-
-    if name != "robust" and any(v for _, d in deltas for v in d.values()):
-        raise cli.CliError(f"--spectral-radius for {name!r}: its equilibrium is at the target "
-                           f"only with the exact model (--members nominal)")
     arm, partition, ref = paper.setup(cfg)
-    q_d = ref.q
-    h_s = h_fast * slow_every
-    zero = jnp.zeros_like(q_d)
-    n = q_d.size
-
-    def jacobian(delta):
-        model = model_arm(cfg["pieces"], delta)
-        ctrl = _controller(name, cfg, partition, gains, model)
-        terms = ModelTerms(model, q_d, zero)
-        held0 = ctrl.init(terms, 0.0, q_d, zero, ref(0.0))
-        integral = isinstance(held0, RobustHeld)
-        x0 = jnp.concatenate([q_d, zero])
-        if integral:  # the integrals' fixed point: the force holding the plant at q^d
-            xi = ctrl.feedforward(terms, ref(0.0)) + soro_spt.noncontrol_forces(arm, q_d, zero)
-            x0 = jnp.concatenate([x0, *split(partition, xi)])
-
-        def period(x):
-            q, qd = x[:n], x[n:2 * n]
-            h = held0
-            if integral:  # last samples one period ago: the first samples integrate one
-                xf, xs = x[2 * n:2 * n + partition.fast_dof], x[2 * n + partition.fast_dof:]
-                h = eqx.tree_at(lambda h: (h.xi_f, h.xi_s, h.t_f, h.t_s), held0,
-                                (xf, xs, jnp.asarray(-h_fast), jnp.asarray(-h_s)))
-            sol = soro_spt.simulate(arm, ctrl, ref, t1=h_s, h_fast=h_fast,
-                                    slow_every=slow_every, hold="torque", model=model,
-                                    q0=q, qd0=qd, held0=h, throw=False, **FD_SOLVER)
-            out = [sol.q[-1], sol.qd[-1]]
-            if integral:
-                out += [sol.held.xi_f, sol.held.xi_s]
-            return jnp.concatenate(out)
-
-        step = FD_STEP * jnp.maximum(1.0, jnp.abs(x0))
-        eye = jnp.eye(x0.size) * step
-        plus, minus = (jax.vmap(period)(x0 + sign * eye) for sign in (1, -1))
-        J = ((plus - minus) / (2 * step[:, None])).T
-        return J, jnp.max(jnp.abs(period(x0) - x0))
-
-    fn = eqx.filter_jit(jacobian)
     out = []
     for _, delta in deltas:
-        J, residual = fn({k: jnp.asarray(v) for k, v in delta.items()})
-        out.append(dict(spectral_radius=float(np.abs(np.linalg.eigvals(np.asarray(J))).max()),
-                        fixed_point_residual=float(residual)))
+        model = model_arm(cfg["pieces"], delta)
+        ctrl = _controller(name, cfg, partition, gains, model)
+        pm = period_map(arm, ctrl, ref, h_fast=h_fast, slow_every=slow_every, hold="torque",
+                        model=model)
+        out.append(dict(spectral_radius=pm.spectral_radius, fixed_point_residual=pm.residual))
     return out
 
 

@@ -56,21 +56,6 @@ QUICK_COST = ("3 values per parameter (-20, 0, +20 %%), no corners, 4 s simulate
               "one; a re-run with the same --out loads the finished chunks")
 
 
-def model_arm(pieces: int, errors):
-    """The controller's model: ``paper_arm(pieces)`` with relative errors ``errors``
-    (mapping of :data:`PARAMETERS` to scalars, traced or not) on its parameters."""
-    import jax.numpy as jnp
-
-    import soro_spt
-
-    nominal = soro_spt.paper_arm(pieces)
-    scale = {p: 1.0 + errors[p] for p in PARAMETERS}
-    return soro_spt.paper_arm(pieces, young=nominal.young * scale["young"],
-                              viscosity=nominal.viscosity * scale["viscosity"],
-                              density=nominal.density * scale["density"],
-                              tip_force=nominal.tip_force * jnp.asarray(scale["tip_force"]))
-
-
 def _takes_model(name: str) -> bool:
     from experiments import controllers
 
@@ -78,14 +63,13 @@ def _takes_model(name: str) -> bool:
     return "model" in inspect.signature(maker).parameters
 
 
-def controller_for(name: str, config: dict, partition, model):
-    """``experiments.controllers`` by name; a maker that designs its gains on a model
-    (``model=``) designs them on the controller's (wrong) model."""
+def controller_for(name: str, config: dict, partition, model, **gains):
+    """``experiments.controllers`` by name with ``gains``; a maker that designs its gains
+    on a model (``model=``) designs them on the controller's (wrong) model."""
     from experiments import controllers
 
-    if _takes_model(name):
-        return controllers.make(name, config, partition, model=model)
-    return controllers.make(name, config, partition)
+    extra = dict(model=model) if _takes_model(name) else {}
+    return controllers.make(name, config, partition, **extra, **gains)
 
 
 def member_function(name: str, config: dict, plant, partition, reference, *, t1, h_fast,
@@ -95,7 +79,7 @@ def member_function(name: str, config: dict, plant, partition, reference, *, t1,
     import jax.numpy as jnp
 
     import soro_spt
-    from soro_spt import measures
+    from soro_spt.analysis import metrics, model_arm
 
     def run(p):
         model = model_arm(config["pieces"], p)
@@ -103,15 +87,9 @@ def member_function(name: str, config: dict, plant, partition, reference, *, t1,
         sol = soro_spt.simulate(plant, ctrl, reference, t1=t1, h_fast=h_fast,
                                 slow_every=slow_every, hold="torque", model=model,
                                 max_steps=max_steps, throw=False)
-        ok = sol.status == 0
-        err = measures.strain_error(sol, reference)
-        u = jnp.abs(sol.u)
-        peak = jnp.max(jnp.where(jnp.isfinite(u), u, -jnp.inf))
-        return dict(status=sol.status, final_error=jnp.where(ok, err[-1], jnp.nan),
-                    settling_time=jnp.where(
-                        ok, measures.settling_time(sol, reference, BAND, MIN_DWELL), jnp.nan),
-                    peak_torque=jnp.where(jnp.isfinite(peak), peak, jnp.nan),
-                    failure_time=sol.failure_time, steps=jnp.sum(sol.num_steps),
+        m = metrics(sol, reference, BAND, MIN_DWELL)
+        return dict(m, status=sol.status, failure_time=sol.failure_time,
+                    steps=jnp.sum(sol.num_steps),
                     max_steps_per_period=jnp.max(sol.num_steps))
 
     return run
@@ -229,6 +207,8 @@ def _main(argv):
                     max_steps=a.max_steps, band=BAND, min_dwell=MIN_DWELL,
                     nominal=dict(young=110e3, viscosity=3e3, density=2000.0, tip_force=10.0),
                     span=SPAN, corners=CORNERS)
+    from soro_spt.analysis import model_arm
+
     rows, timings = [], {}
     t_all = time.perf_counter()
     for name in a.controllers:
