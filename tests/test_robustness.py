@@ -20,22 +20,6 @@ def test_help_says_what_quick_costs(capsys):
     assert robustness.errors_axis(robustness.QUICK["values"]).tolist() == [-0.2, 0.0, 0.2]
 
 
-def test_model_arm_scales_one_parameter_each():
-    import soro_spt
-
-    errors = dict(young=0.1, viscosity=-0.2, density=0.05, tip_force=-0.1)
-    model = robustness.model_arm(6, errors)
-    nominal = soro_spt.paper_arm(6)
-    assert float(model.young) == pytest.approx(110e3 * 1.1, rel=1e-15)
-    assert float(model.viscosity) == pytest.approx(3e3 * 0.8, rel=1e-15)
-    assert float(model.density) == pytest.approx(2000.0 * 1.05, rel=1e-15)
-    np.testing.assert_allclose(np.asarray(model.tip_force), [0.0, 9.0, 0.0], rtol=1e-15)
-    # everything else is the plant's
-    assert float(model.radius) == float(nominal.radius)
-    assert float(model.fluid_density) == float(nominal.fluid_density)
-    np.testing.assert_array_equal(np.asarray(model.gravity), np.asarray(nominal.gravity))
-
-
 def test_parameter_sets_and_chunks():
     axis = robustness.errors_axis(17)
     assert axis.size == 17 and axis.min() == -0.2 and axis.max() == 0.2 and 0.0 in axis

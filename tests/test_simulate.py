@@ -211,16 +211,21 @@ def test_vmap_over_controllers_isolates_a_diverging_member(runs):
 @pytest.mark.slow
 def test_experiment_1_full_plant_settles():
     """The paper's experiment 1 (its quick configuration, as ``experiments.two_axis --quick``
-    runs it; compiled once per session) on the full plant: inside the 2 % band, final error
-    below 1e-3."""
-    from experiments.two_axis import QUICK as cfg
-    from experiments.two_axis import run
+    runs it: 6 pieces, 4 fast / 2 slow, Kp = 5, Kd = 0.5, h_f = 0.02 s, h_s = 0.1 s, 10 s)
+    on the full plant: inside the 2 % band, final error below 1e-3."""
+    from soro_spt.analysis import run_row
 
-    arm, ctrl, ref, out = run(cfg, plants=("full",))
-    sol, record = out["full"]
+    t1 = 10.0
+    arm = S.paper_arm(6)
+    ref = SetPoint.uniform(6, [0.0, 0.0, 0.0, 1.0, 0.5, 0.0])
+    ctrl = S.SPTController(Partition.proximal(6, 4), S.FastBackstepping(5.0, 0.5),
+                           S.SlowBackstepping(tau=1.0))
+    sol = S.simulate(arm, ctrl, ref, t1=t1, h_fast=0.02, slow_every=5, throw=False,
+                     rtol=1e-6, atol=1e-8, max_steps=4096)
+    record = run_row(sol, ref)
     assert int(sol.status) == SUCCESS
     ts = float(measures.settling_time(sol, ref))
-    assert np.isfinite(ts) and ts < cfg["t1"] and record["settling_time"] == ts
+    assert np.isfinite(ts) and ts < t1 and record["settling_time"] == ts
     assert float(measures.final_error(sol, ref)) < 1e-3
     # Slow pieces: the critically damped design, e(t) ~ (1 + t) e^{-t} e(0), to O(h).
     e_s = np.asarray(split(ctrl.partition, sol.q - ref.q)[1])[:, 4]
