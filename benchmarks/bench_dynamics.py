@@ -346,8 +346,8 @@ def main(argv=None):
     _print_computed_torque(rows)
     _print_best(rows)
     if a.json:
-        from experiments import _common
-        _common.write_json(a.json, {"note": note, "versions": versions, "fast_loops_flag": FAST_LOOPS,
+        from experiments import records
+        records.dump_json(a.json, {"note": note, "versions": versions, "fast_loops_flag": FAST_LOOPS,
                                     "rows": rows})
 
 

@@ -30,7 +30,7 @@ import subprocess
 import sys
 import time
 
-from experiments import _common
+from experiments import records
 
 PARTS = ("throughput", "loop", "scaling", "gradient")
 
@@ -241,7 +241,7 @@ def main(argv=None):
                   f"({ratio:.2f}x)")
 
     if "gradient" not in a.parts:
-        _common.write_json(a.json, out)
+        records.dump_json(a.json, out)
         return
     # Gradient of J (reverse mode through the closed loop) versus one forward run.
     from experiments.tune_gains import PAPER_GAINS, closed_loop
@@ -269,7 +269,7 @@ def main(argv=None):
     out["gradient"] = {**timings, "ratio": ratio}
     print(f"\ngradient of J (3 gains) {timings['gradient']['run']:.3f} s vs forward "
           f"{timings['forward']['run']:.3f} s: {ratio:.2f}x (max_steps 16 per fast period)")
-    _common.write_json(a.json, out)
+    records.dump_json(a.json, out)
 
 
 if __name__ == "__main__":

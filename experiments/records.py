@@ -25,7 +25,7 @@ import sys
 import tempfile
 
 __all__ = ["SCHEMA", "UNITS", "SETTLING_BAND", "SETTLING_MIN_DWELL", "clean", "write_json",
-           "command_line", "settling_time", "peak_torque", "metrics", "run_row",
+           "command_line", "dump_json", "settling_time", "peak_torque", "metrics", "run_row",
            "evaluation_weights", "time_to"]
 
 SCHEMA = 1
@@ -81,6 +81,12 @@ def write_json(path, *, experiment: str, command: str, config: dict, rows: list,
                "config": config,
                "units": dict({k: v for k, v in UNITS.items() if k in used}, **(units or {})),
                "rows": rows, **extra}
+    return dump_json(path, payload)
+
+
+def dump_json(path, payload):
+    """Write ``payload`` (:func:`clean`) to ``path`` as JSON (temp file + rename: never
+    half a file; nothing when ``path`` is falsy); returns the cleaned payload."""
     payload = clean(payload)
     if not path:
         return payload
