@@ -48,7 +48,7 @@ def settling_time(sol, reference, band: float = SETTLING_BAND,
     at the end at least.
 
     **Returns:** the first time after which the error stays inside the band to the end
-    (``inf`` if never or not for ``min_dwell`` s; ``nan`` for a failed run).
+    (``nan`` if never, if not for ``min_dwell`` s, or for a failed run).
     """
     _check_solution(sol, "settling_time")
     _check_rule(band, min_dwell)
