@@ -14,8 +14,11 @@ from .metrics import (
     peak_torque,
     run_row,
     settling_time,
+    steps_to,
     time_to,
+    wall_to,
 )
+from .extrapolate import LinearModes, continuous_modes, linear_settling, wall_per_simulated_second
 from .model_error import ERROR_PARAMETERS, box_corners, box_members, model_arm
 from .runs import join, restarted, simulate_until
 
@@ -31,6 +34,12 @@ __all__ = [
     "run_row",
     "evaluation_weights",
     "time_to",
+    "wall_to",
+    "steps_to",
+    "LinearModes",
+    "continuous_modes",
+    "linear_settling",
+    "wall_per_simulated_second",
     "ERROR_PARAMETERS",
     "model_arm",
     "box_members",

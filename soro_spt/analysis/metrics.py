@@ -15,7 +15,7 @@ from .. import measures
 from ..simulate import STATUS_MESSAGES
 
 __all__ = ["SETTLING_BAND", "SETTLING_MIN_DWELL", "settling_time", "peak_torque", "metrics",
-           "run_row", "evaluation_weights", "time_to"]
+           "run_row", "evaluation_weights", "time_to", "wall_to", "steps_to"]
 
 #: The settling rule of every experiment: inside ``SETTLING_BAND`` times the initial
 #: error until the end of the run, and for at least ``SETTLING_MIN_DWELL`` seconds
@@ -108,6 +108,40 @@ def time_to(sol, t, wall):
     w = evaluation_weights(sol)
     ts = np.asarray(sol.ts)[:-1]
     return float(wall * w[ts < t].sum() / w.sum())
+
+
+def wall_to(parts, walls, t):
+    """Wall time spent before simulated time ``t`` over runs joined end to end (as
+    :func:`~soro_spt.analysis.join` joins them): the runs that end before ``t``, and of
+    the run containing it :func:`time_to` its share.
+
+    **Arguments:** ``parts``: the concrete runs; ``walls``: their wall times (s); ``t``:
+    simulated time on the joined clock (s) or ``None``.
+
+    **Returns:** seconds, or ``None`` when ``t`` is ``None`` or not finite.
+    """
+    if t is None or not np.isfinite(t):
+        return None
+    total, offset = 0.0, 0.0
+    for sol, wall in zip(parts, walls):
+        end = float(sol.ts[-1])
+        if end + offset > t + 1e-9:  # (1e-9: a sample time on the joined clock)
+            return total + time_to(sol, t - offset - 1e-9, wall)
+        total += wall
+        offset += end
+    return total
+
+
+def steps_to(sol, t) -> int:
+    """Integrator steps before simulated time ``t`` (all of them when ``t`` is ``None``).
+
+    **Arguments:** ``sol``: a concrete run (e.g. :func:`~soro_spt.analysis.join`-ed);
+    ``t``: simulated time (s) or ``None``.
+    """
+    steps = np.asarray(sol.num_steps)
+    if t is None:
+        return int(steps.sum())
+    return int(steps[np.asarray(sol.ts)[:-1] < t - 1e-9].sum())
 
 
 def _number(x):

@@ -5,13 +5,13 @@ Every function writes one PNG and returns its path.
 
 from .common import (CURVATURE_RATE_UNIT, CURVATURE_UNIT, ERROR_LABEL, FAILED_COLOR,
                      STRAIN_LABELS, STRETCH_RATE_UNIT, STRETCH_UNIT, figure, pyplot, save_figure)
-from .comparisons import gain_heatmaps, wall_time_bars
-from .histories import error_histories, lyapunov_histories, strain_histories
+from .comparisons import gain_heatmaps, wall_time_points
+from .histories import error_histories, lyapunov_histories, run_error_histories, strain_histories
 from .maps import radius_label, spectral_radius_map
 from .shapes import backbone_snapshots
 
 __all__ = ["CURVATURE_RATE_UNIT", "CURVATURE_UNIT", "ERROR_LABEL", "FAILED_COLOR", "STRAIN_LABELS",
            "STRETCH_RATE_UNIT", "STRETCH_UNIT", "backbone_snapshots", "error_histories",
            "figure", "gain_heatmaps", "lyapunov_histories", "pyplot", "radius_label",
-           "save_figure", "spectral_radius_map",
-           "strain_histories", "wall_time_bars"]
+           "run_error_histories", "save_figure", "spectral_radius_map",
+           "strain_histories", "wall_time_points"]

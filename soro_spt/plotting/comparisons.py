@@ -1,4 +1,4 @@
-"""Comparisons across runs: wall-time bars and gain-sweep heat maps."""
+"""Comparisons across runs: wall times to steady state and gain-sweep heat maps."""
 
 from __future__ import annotations
 
@@ -7,44 +7,47 @@ import numpy as np
 from .common import figure, pyplot, save_figure
 
 
-def wall_time_bars(rows, path, *, title="time to steady state"):
-    """Measured wall time beside the paper's, per configuration, log scale; extrapolated
-    values hatched, missing ones (never settled, no estimate) written as such."""
-    from matplotlib.patches import Patch
-
-    plt = pyplot()
+def wall_time_points(rows, path, *, title="time to steady state (filled: measured; open: "
+                                          "extrapolated)"):
+    """Wall time to steady state beside the paper's, per configuration, log scale, as
+    points (a log axis has no zero for bars to start from); extrapolated values are
+    open markers, labelled. ``rows``: Table 1 rows (``pieces``, ``fast``, ``slow``,
+    ``controller``, ``wall_time``, ``paper_time``, ``extrapolated``)."""
     configs = sorted({(r["pieces"], r["fast"], r["slow"]) for r in rows})
     fig, ax = figure(figsize=(7.8, 4.2))
-    width = 0.2
     x = np.arange(len(configs))
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    bars = [("spt", "wall_time", "SPT (this code)"), ("pd", "wall_time", "PD (this code)"),
-            ("spt", "paper_time", "SPT (paper, A100)"), ("pd", "paper_time", "PD (paper, A100)")]
-    any_extrapolated = False
-    for i, (ctrl, key, label) in enumerate(bars):
+    series = [("spt", "wall_time", "SPT (this code)", "C0", "o"),
+              ("pd", "wall_time", "PD (this code)", "C1", "o"),
+              ("spt", "paper_time", "SPT (paper, A100)", "C0", "s"),
+              ("pd", "paper_time", "PD (paper, A100)", "C1", "s")]
+    for i, (ctrl, key, label, color, marker) in enumerate(series):
+        xs, ys, hollow = [], [], []
         for j, cfg in enumerate(configs):
             match = [r for r in rows if (r["pieces"], r["fast"], r["slow"]) == cfg
                      and r["controller"] == ctrl]
             v = match[0].get(key) if match else None
-            xi = x[j] + (i - 1.5) * width
-            if v is None or not np.isfinite(v):
-                if match:
-                    ax.text(xi, 0.02, "n/a", transform=ax.get_xaxis_transform(), ha="center",
-                            fontsize=7, rotation=90)
+            if v is None:
                 continue
-            extrapolated = key == "wall_time" and match[0].get("wall_time_kind") == "extrapolated"
-            any_extrapolated |= extrapolated
-            ax.bar(xi, v, width, color=colors[i], hatch="//" if extrapolated else None,
-                   edgecolor="k" if extrapolated else None, lw=0.5)
-    handles = [Patch(color=colors[i], label=label) for i, (_, _, label) in enumerate(bars)]
-    if any_extrapolated:
-        handles.append(Patch(facecolor="w", edgecolor="k", hatch="//", label="extrapolated"))
+            xi = x[j] + (i - 1.5) * 0.12
+            extrapolated = key == "wall_time" and match[0]["extrapolated"]
+            xs.append(xi)
+            ys.append(v)
+            hollow.append(extrapolated)
+            if extrapolated:
+                ax.annotate("extrapolated", (xi, v), textcoords="offset points", xytext=(4, 4),
+                            fontsize=7, color=color)
+        xs, ys, hollow = np.array(xs), np.array(ys), np.array(hollow, bool)
+        if xs.size:
+            ax.plot(xs[~hollow], ys[~hollow], marker, color=color, label=label, ms=7)
+            if hollow.any():
+                ax.plot(xs[hollow], ys[hollow], marker, mfc="none", color=color, ms=7,
+                        label=f"{label}, extrapolated")
     ax.set_yscale("log")
     ax.set_xticks(x, [f"{p} pieces ({f} fast / {s} slow)" for p, f, s in configs])
     ax.set_ylabel("wall time to steady state (s)")
-    ax.legend(handles=handles, fontsize=8)
-    ax.set_title(title)
     ax.grid(alpha=0.3, axis="y", which="both")
+    ax.legend(fontsize=7, loc="center right")
+    ax.set_title(title, fontsize=10)
     return save_figure(fig, path)
 
 

@@ -63,7 +63,7 @@ def lyapunov_histories(sol, path, *, title="", lam=None, label=None, ylabel=None
     """
     ts = np.asarray(sol.sample_times)
     fig, ax = figure(figsize=(6.4, 3.9))
-    composite = sol.V2 is not None and sol.V3 is not None
+    composite = "V2" in sol.records and "V3" in sol.records
     if composite:
         lam_s = "\\lambda" if lam is None else f"{float(np.asarray(lam)):.2g}"
         series = [("V2", r"$V_2$: fast subsystem"), ("V3", r"$V_3$: slow subsystem"),
@@ -126,3 +126,13 @@ def error_histories(curves, path, *, band=None, title="", failures=None, settlin
     if title:
         ax.set_title(title, fontsize=10)
     return save_figure(fig, path)
+
+
+def run_error_histories(runs, reference, path, *, band=None, title=""):
+    r""":func:`error_histories` of several runs against one set point: ``{label:
+    Solution}`` (each run's ``max_i |q_i - q^d_i|``, :func:`soro_spt.measures.strain_error`)."""
+    from .. import measures
+
+    curves = {label: (np.asarray(sol.ts), np.asarray(measures.strain_error(sol, reference)))
+              for label, sol in runs.items()}
+    return error_histories(curves, path, band=band, title=title)
