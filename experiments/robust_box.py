@@ -94,15 +94,18 @@ def _controller(name, cfg, partition, gains, model):
     return controller_for(name, cfg, partition, model, **gains)
 
 
+#: A member's numbers (soro_spt.analysis.model_error_run).
+OUTPUTS = ("settling_time", "final_error", "peak_torque", "status", "peak_error", "steps",
+           "failure_time")
+
+
 def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every):
     """All members as one vmapped batch: ``(per-member numbers as arrays, wall times)``."""
     import equinox as eqx
     import jax
     import jax.numpy as jnp
 
-    import soro_spt
-    from soro_spt import measures
-    from soro_spt.analysis import metrics, model_arm
+    from soro_spt.analysis import model_error_run
 
     arm, partition, ref = paper.setup(cfg)
     batch = {k: jnp.asarray([d[k] for d in deltas]) for k in DELTAS}
@@ -112,13 +115,10 @@ def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every):
     choices = {k: v for k, v in gains.items() if k not in numbers}
 
     def member(delta, numbers):  # numeric gains traced: one executable for any values
-        model = model_arm(cfg["pieces"], delta)
-        ctrl = _controller(name, cfg, partition, dict(choices, **numbers), model)
-        sol = soro_spt.simulate(arm, ctrl, ref, t1=t1, h_fast=h_fast, slow_every=slow_every,
-                                hold=hold, model=model, throw=False, **SOLVER)
-        m = metrics(sol, ref)
-        return dict(m, status=sol.status, peak_error=jnp.max(measures.strain_error(sol, ref)),
-                    steps=jnp.sum(sol.num_steps), failure_time=sol.failure_time)
+        out = model_error_run(arm, ref, cfg["pieces"], delta, lambda model: _controller(
+            name, cfg, partition, dict(choices, **numbers), model), t1=t1, h_fast=h_fast,
+            slow_every=slow_every, hold=hold, **SOLVER)
+        return {k: out[k] for k in OUTPUTS}
 
     fn = eqx.filter_jit(eqx.filter_vmap(member, in_axes=(0, None)))
     t0 = time.perf_counter()

@@ -14,7 +14,8 @@ the next (``hold="torque"``, what a digital controller on a robot does) at the
 default rates, ``h_f`` = 0.01 s and ``h_s`` = 10 ``h_f``; 20 s simulated.
 
 Each parameter is one batched sweep (soro_spt.sweep: every member's model is a
-vmapped leaf), one compilation per controller, finished chunks written to
+vmapped leaf; the batches are soro_spt.analysis.error_sweeps, each member
+soro_spt.analysis.model_error_run), one compilation per controller, finished chunks written to
 --out/sweeps/<controller>/<parameter> and reused by a re-run with the same settings.
 
 Rows (--json): controller, parameter ("young", "viscosity", "density", "tip_force" or
@@ -23,14 +24,13 @@ simulator's failure code), final_error, settling_time (2 % band, at least 2 s in
 before the end; null if never), peak_torque (max |u| over the run), failure_time,
 steps. Figures: --out/robustness.png (final error and settling time against each
 parameter's error, one curve per controller; failures as crosses at the top) and
---out/corners.png. Docs: docs/controllers.md, "Robustness maps".
+--out/corners.png (soro_spt.plotting.robustness_maps). Docs: docs/robustness.md.
 """
 
 from __future__ import annotations
 
 import argparse
 import inspect
-import math
 import os
 import time
 
@@ -43,17 +43,16 @@ LABELS = {"young": "Young's modulus", "viscosity": "viscosity", "density": "dens
 #: Half-widths of the corner box (relative errors).
 CORNERS = dict(young=0.2, viscosity=0.2, density=0.1, tip_force=0.1)
 SPAN = 0.2
-#: The sweep of the exact model and the corners.
-EXACT_AND_CORNERS = "exact_and_corners"
 FULL = dict(values=17, t1=20.0, corners=True)
 QUICK = dict(values=3, t1=4.0, corners=False)
 #: The experiments' settling rule (experiments.records).
 BAND, MIN_DWELL = records.SETTLING_BAND, records.SETTLING_MIN_DWELL
 QUICK_COST = ("3 values per parameter (-20, 0, +20 %%), no corners, 4 s simulated instead "
-              "of 20 s: 9 members per controller. Measured on a quiet 2-core CPU: 79 s from "
-              "an empty compilation cache (each of the four controllers compiles its "
-              "batched loop, 11-14 s, then runs its members for 4-8 s), 45 s from a warm "
-              "one; a re-run with the same --out loads the finished chunks")
+              "of 20 s: 9 members per controller, each controller compiling its batched "
+              "loop once; a re-run with the same --out loads the finished chunks")
+#: The members' outputs (kept in the sweeps' chunks).
+OUTPUTS = ("settling_time", "final_error", "peak_torque", "status", "failure_time", "steps",
+           "max_steps_per_period")
 
 
 def _takes_model(name: str) -> bool:
@@ -72,82 +71,18 @@ def controller_for(name: str, config: dict, partition, model, **gains):
     return controllers.make(name, config, partition, **extra, **gains)
 
 
-def member_function(name: str, config: dict, plant, partition, reference, *, t1, h_fast,
-                    slow_every, max_steps):
-    """``{parameter: relative error} -> metrics`` of one torque-held run (pure JAX,
-    never raises)."""
-    import jax.numpy as jnp
-
-    import soro_spt
-    from soro_spt.analysis import metrics, model_arm
+def member_function(name: str, config: dict, plant, partition, reference, **settings):
+    """``{parameter: relative error} -> numbers`` of one torque-held run
+    (soro_spt.analysis.model_error_run; pure JAX, never raises)."""
+    from soro_spt.analysis import model_error_run
 
     def run(p):
-        model = model_arm(config["pieces"], p)
-        ctrl = controller_for(name, config, partition, model)
-        sol = soro_spt.simulate(plant, ctrl, reference, t1=t1, h_fast=h_fast,
-                                slow_every=slow_every, hold="torque", model=model,
-                                max_steps=max_steps, throw=False)
-        m = metrics(sol, reference, BAND, MIN_DWELL)
-        return dict(m, status=sol.status, failure_time=sol.failure_time,
-                    steps=jnp.sum(sol.num_steps),
-                    max_steps_per_period=jnp.max(sol.num_steps))
+        out = model_error_run(plant, reference, config["pieces"], p,
+                              lambda m: controller_for(name, config, partition, m),
+                              hold="torque", **settings)
+        return {k: out[k] for k in OUTPUTS}
 
     return run
-
-
-def errors_axis(values: int):
-    """The relative errors of each parameter: ``values`` points from -20 % to +20 %."""
-    import numpy as np
-
-    return np.round(np.linspace(-SPAN, SPAN, values), 12) + 0.0  # + 0.0: no -0.0
-
-
-def parameter_sets(values: int, corners: bool = True):
-    """``{name: params}``: one batch per parameter (:func:`errors_axis` except 0, the
-    others 0) and :data:`EXACT_AND_CORNERS`: the exact model (all 0, first) and the 16
-    corners of the box (:data:`CORNERS`). The exact-model run is shared by every
-    parameter's curve."""
-    import numpy as np
-
-    from soro_spt.sweep import grid
-
-    d = errors_axis(values)
-    d = d[d != 0.0]
-    sets = {}
-    for p in PARAMETERS:
-        if d.size:
-            sets[p] = {q: (d if q == p else np.zeros_like(d)) for q in PARAMETERS}
-    box = grid(**{p: [-CORNERS[p], CORNERS[p]] for p in PARAMETERS}) if corners else {}
-    sets[EXACT_AND_CORNERS] = {p: np.concatenate([[0.0], box.get(p, [])]) for p in PARAMETERS}
-    return sets
-
-
-def chunk_size(sizes, devices: int) -> int:
-    """Members per chunk, a multiple of ``devices`` (at most 4 per device) that pads the
-    fewest members over sweeps of ``sizes`` members (all sweeps of a controller share
-    one compiled chunk shape); ties go to the larger chunk."""
-    best = None
-    for c in range(devices, 4 * devices + 1, devices):
-        padded = sum(-(-n // c) * c for n in sizes)
-        if best is None or padded <= best[0]:
-            best = (padded, c)
-    return best[1]
-
-
-def _controller_fingerprint(ctrl) -> str:
-    """A digest of a controller's structure and array values (part of the sweep's
-    identity: a changed controller is a new sweep, never a stale resume)."""
-    import hashlib
-
-    import equinox as eqx
-    import jax
-    import numpy as np
-
-    leaves, treedef = jax.tree_util.tree_flatten(eqx.filter(ctrl, eqx.is_array))
-    h = hashlib.sha256(str(treedef).encode())
-    for x in leaves:
-        h.update(np.ascontiguousarray(np.asarray(x)).tobytes())
-    return h.hexdigest()[:16]
 
 
 # ---------------------------------------------------------------- command line
@@ -194,21 +129,20 @@ def _main(argv):
     cli.check_writable(json_path=a.json, folders=(a.out,))
     jax = cli.start_jax(a, host_devices=os.cpu_count())
 
-    from soro_spt.sweep import batch_size, sweep
+    from soro_spt.analysis import error_sweeps, model_arm, summarise_members
+    from soro_spt.sweep import batch_size, shared_chunk_size, sweep, tree_digest
 
     cfg = CONFIG
     plant, partition, reference = paper.setup(cfg)
-    sets = parameter_sets(a.values, corners=a.corners)
+    sets = error_sweeps(a.values, CORNERS, span=SPAN, corners=a.corners)
     devices = len(jax.devices())
-    chunk = a.chunk_size or chunk_size([batch_size(s) for s in sets.values()], devices)
+    chunk = a.chunk_size or shared_chunk_size([batch_size(s) for s in sets.values()], devices)
     settings = dict(arm="paper", pieces=cfg["pieces"], fast=cfg["fast"], kp=cfg["kp"],
                     kd=cfg["kd"], strain=list(cfg["strain"]), t1=a.t1, h_fast=cfg["h_fast"],
                     slow_every=cfg["slow_every"], hold="torque", plant="full",
                     max_steps=a.max_steps, band=BAND, min_dwell=MIN_DWELL,
                     nominal=dict(young=110e3, viscosity=3e3, density=2000.0, tip_force=10.0),
                     span=SPAN, corners=CORNERS)
-    from soro_spt.analysis import model_arm
-
     rows, timings = [], {}
     t_all = time.perf_counter()
     for name in a.controllers:
@@ -218,7 +152,7 @@ def _main(argv):
                              h_fast=cfg["h_fast"], slow_every=cfg["slow_every"],
                              max_steps=a.max_steps)
         meta = dict(settings, controller=name, controller_type=type(nominal_ctrl).__name__,
-                    controller_digest=_controller_fingerprint(nominal_ctrl),
+                    controller_digest=tree_digest(nominal_ctrl),
                     designed_on_model=_takes_model(name))
         t0 = time.perf_counter()
         print(f"{name}: {sum(batch_size(s) for s in sets.values())} members in "
@@ -246,7 +180,7 @@ def _main(argv):
         print(f"{name}: {cli.fmt(timings[name]['wall_time'])} s", flush=True)
     wall = time.perf_counter() - t_all
     rows = records.clean(rows)
-    summary = summarise(rows)
+    summary = summarise_members(rows, PARAMETERS)
     print(cli.table(summary, [("controller", "ctrl"), ("parameter", "parameter"),
                               ("members", "members"), ("failed", "failed"),
                               ("settled", "settled"), ("final_lo", "final error at -"),
@@ -256,7 +190,10 @@ def _main(argv):
           f"parameter (corners: all -, all +). {devices} devices, wall time {cli.fmt(wall)} s")
     figs = []
     if not a.no_figures:
-        figs = figures(rows, a.out, settings)
+        from soro_spt import plotting
+
+        figs = plotting.robustness_maps(rows, a.out, settings, parameters=PARAMETERS,
+                                        labels=LABELS, box=CORNERS)
         print("figures:", ", ".join(figs))
     records.write_json(
         a.json, experiment="robustness",
@@ -271,180 +208,6 @@ def _main(argv):
     if a.json:
         print("json:", a.json)
     return rows
-
-
-def _key(row):
-    return tuple(row["errors"][p] for p in PARAMETERS)
-
-
-def summarise(rows):
-    """Per controller and parameter: members, failures, settled runs, the final error at
-    the extremes and at 0, the worst final error among the runs that did not fail."""
-    out = []
-    groups = {}
-    for r in rows:
-        groups.setdefault((r["controller"], r["parameter"]), []).append(r)
-    for (c, p), rs in groups.items():
-        if p == "corner":
-            total = [sum(r["errors"].values()) for r in rs]
-            lo, hi, zero = rs[total.index(min(total))], rs[total.index(max(total))], None
-        else:
-            rs = sorted(rs, key=lambda r: r["errors"][p])
-            lo, hi = rs[0], rs[-1]
-            zero = next((r for r in rs if r["errors"][p] == 0.0), None)
-        ok = [r["final_error"] for r in rs if r["status"] == 0 and r["final_error"] is not None]
-        out.append(dict(controller=c, parameter=p, members=len(rs),
-                        failed=sum(r["status"] != 0 for r in rs),
-                        settled=sum(r["settling_time"] is not None for r in rs),
-                        final_lo=lo["final_error"], final_hi=hi["final_error"],
-                        final_0=None if zero is None else zero["final_error"],
-                        worst=max(ok) if ok else None,
-                        peak=max((r["peak_torque"] for r in rs if r["status"] == 0
-                                  and r["peak_torque"] is not None), default=None)))
-    return out
-
-
-def _corner_label(errors):
-    sign = {True: "+", False: "-"}
-    short = {"young": "E", "viscosity": "Y", "density": "\u03c1", "tip_force": "F"}
-    return " ".join(f"{short[p]}{sign[errors[p] > 0]}" for p in PARAMETERS)
-
-
-def figures(rows, out, settings):
-    """``robustness.png`` (final error and settling time against each parameter's error)
-    and ``corners.png`` (the same measures at the corners of the box)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import matplotlib.transforms as mtransforms
-    import numpy as np
-    from matplotlib.lines import Line2D
-
-    from soro_spt import plotting
-
-    controllers = list(dict.fromkeys(r["controller"] for r in rows))
-    colors = dict(zip(controllers, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
-    markers = dict(zip(controllers, "osDPhv<>"))
-    # the row near the top of each panel where a controller's failures are marked
-    lane = {c: 0.96 - 0.055 * i for i, c in enumerate(controllers)}
-    params = [p for p in PARAMETERS if any(r["parameter"] == p for r in rows)]
-    measures_ = (("final_error", "final strain error at t1 (rad/m or 1)"),
-                 ("settling_time", "settling time (s)"))
-    title = (f"Controller's model wrong, plant exact: experiment 1 (6 pieces, 4 fast / 2 slow), "
-             f"torque held, h_f = {settings['h_fast']:g} s, h_s = "
-             f"{settings['slow_every'] * settings['h_fast']:g} s, {settings['t1']:g} s simulated")
-    keys = [Line2D([], [], ls="-", marker=markers[c], color=colors[c], ms=5, label=c.upper())
-            for c in controllers]
-    keys += [Line2D([], [], ls="", marker="x", color="k", ms=6, mew=1.6,
-                    label="failed (integrator stopped)"),
-             Line2D([], [], ls="", marker="^", color="k", mfc="none", ms=5,
-                    label=f"ran to t1, never settled ({settings['band']:.0%} band, "
-                          f">= {settings['min_dwell']:g} s inside)")]
-
-    def plot(ax, xs, rs, key, c, connect):
-        top = mtransforms.blended_transform_factory(ax.transData, ax.transAxes)
-        ys = np.array([r[key] if r["status"] == 0 and r[key] is not None else np.nan
-                       for r in rs], float)
-        xs = np.asarray(xs, float)
-        if connect:  # a line only between neighbouring runs that did not fail
-            ax.plot(xs, ys, "-", color=colors[c], lw=1.2)
-        ax.plot(xs, ys, markers[c], color=colors[c], ms=4.5, ls="")
-        failed = [x for x, r in zip(xs, rs) if r["status"] != 0]
-        never = [x for x, r in zip(xs, rs) if r["status"] == 0 and r[key] is None]
-        for where, style in ((failed, dict(marker="x", ms=6, mew=1.6)),
-                             (never, dict(marker="^", ms=5, mfc="none"))):
-            if where:  # (an empty unclipped line would upset the constrained layout)
-                line, = ax.plot(where, [lane[c]] * len(where), ls="", color=colors[c],
-                                transform=top, clip_on=False, **style)
-                line.set_in_layout(False)
-
-    def finish(axes_row, key, label, values):
-        axes_row[0].set_ylabel(label)
-        for ax in axes_row:
-            ax.set_yscale("log")
-            ax.grid(True, which="major", alpha=0.3)
-        _log_limits(axes_row, values, len(controllers))
-        if not any(v is not None for v in values):
-            for ax in axes_row:
-                ax.text(0.5, 0.4, "no run settled within t1" if key == "settling_time"
-                        else "every run failed", transform=ax.transAxes, ha="center",
-                        va="center", color="0.4", fontsize=9)
-
-    paths = []
-    if params:
-        fig, axes = plt.subplots(2, len(params), figsize=(3.7 * len(params) + 0.4, 7.0),
-                                 squeeze=False, layout="constrained", sharey="row")
-        for j, p in enumerate(params):
-            for c in controllers:
-                rs = sorted((r for r in rows if r["controller"] == c and r["parameter"] == p),
-                            key=lambda r: r["errors"][p])
-                xs = [100 * r["errors"][p] for r in rs]
-                for i, (key, _) in enumerate(measures_):
-                    plot(axes[i, j], xs, rs, key, c, connect=True)
-            axes[1, j].set_xlabel(f"{LABELS[p]}: model error (%)")
-            axes[0, j].set_title(LABELS[p])
-            for ax in axes[:, j]:
-                ax.axvline(0.0, color="0.6", lw=0.8, ls=":")
-        for i, (key, label) in enumerate(measures_):
-            finish(axes[i], key, label,
-                   [r[key] for r in rows if r["parameter"] in params and r["status"] == 0])
-        fig.legend(handles=keys, loc="outside lower center", ncol=min(len(keys), 3), fontsize=8,
-                   frameon=False)
-        fig.suptitle(title, fontsize=9.5)
-        paths.append(plotting.save_figure(fig, os.path.join(out, "robustness.png")))
-
-    corner_rows = [r for r in rows if r["parameter"] == "corner"]
-    if corner_rows:
-        order = sorted({_key(r) for r in corner_rows})
-        labels = [_corner_label(dict(zip(PARAMETERS, k))) for k in order]
-        fig, axes = plt.subplots(2, 1, figsize=(10.5, 7.0), squeeze=False, layout="constrained",
-                                 sharex=True)
-        dodge = {c: 0.14 * (i - (len(controllers) - 1) / 2) for i, c in enumerate(controllers)}
-        for c in controllers:
-            rs = {_key(r): r for r in corner_rows if r["controller"] == c}
-            xs = [i + dodge[c] for i, k in enumerate(order) if k in rs]
-            sel = [rs[k] for k in order if k in rs]
-            for i, (key, _) in enumerate(measures_):
-                plot(axes[i, 0], xs, sel, key, c, connect=False)
-        for i, (key, label) in enumerate(measures_):
-            finish(axes[i], key, label, [r[key] for r in corner_rows if r["status"] == 0])
-        for k in range(len(order) - 1):
-            for ax in axes[:, 0]:
-                ax.axvline(k + 0.5, color="0.85", lw=0.6)
-        axes[1, 0].set_xticks(range(len(order)), labels, rotation=45, ha="right", fontsize=8)
-        axes[1, 0].set_xlim(-0.6, len(order) - 0.4)
-        axes[1, 0].set_xlabel(f"corner of the box: Young's modulus E and viscosity Y "
-                              f"+-{CORNERS['young']:.0%}, density \u03c1 and tip load F "
-                              f"+-{CORNERS['density']:.0%}")
-        fig.legend(handles=keys, loc="outside lower center", ncol=min(len(keys), 3), fontsize=8,
-                   frameon=False)
-        fig.suptitle("Corners of the model-error box\n" + title, fontsize=9.5)
-        paths.append(plotting.save_figure(fig, os.path.join(out, "corners.png")))
-    return paths
-
-
-def _log_limits(axes, values, lanes):
-    """Shared log limits leaving the top of each panel to the failure marks (one lane
-    per controller, on a grey band)."""
-    import matplotlib.patches as mpatches
-    import matplotlib.ticker as mticker
-    import numpy as np
-
-    v = [x for x in values if x is not None and x > 0 and math.isfinite(x)]
-    lo, hi = (min(v), max(v)) if v else (0.3, 3.0)
-    lo, hi = lo / 2.5, hi * 2.5
-    free = 1.0 - 0.055 * lanes - 0.06  # fraction of the height left to the data
-    top = lo * 10 ** (np.log10(hi / lo) / free)
-    decades = [10.0 ** k for k in range(int(np.floor(np.log10(lo))), int(np.ceil(np.log10(hi))) + 1)
-               if lo <= 10.0 ** k <= hi]
-    for ax in axes:
-        ax.set_ylim(lo, top)
-        if decades:  # no tick labels in the band of the failure marks
-            ax.yaxis.set_major_locator(mticker.FixedLocator(decades))
-        ax.yaxis.set_minor_locator(mticker.NullLocator())
-        ax.add_patch(mpatches.Rectangle((0.0, free + 0.02), 1.0, 1.0, transform=ax.transAxes,
-                                        color="0.94", zorder=0, in_layout=False))
 
 
 if __name__ == "__main__":

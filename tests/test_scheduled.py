@@ -138,35 +138,19 @@ def test_follows_the_path_and_sigma_decreases_after_the_ramp():
     assert float(S.final_error(sol, REF)) < 1e-2 * e0
 
 
-def test_experiments_make_it_with_a_ramp():
-    from experiments import controllers, paper
-
-    small = dict(paper.EXPERIMENT_1, pieces=2, fast=1)
-    part = Partition.proximal(2, 1)
-    c = controllers.make("robust", small, part, ramp=2.0)
-    assert isinstance(c, ScheduledStrainRegulator) and float(c.ramp) == 2.0
-    assert type(controllers.make("robust", small, part)) is RobustStrainRegulator
-    # A configuration's own default (experiment 2 ramps), overridden by a gain.
-    c = controllers.make("robust", dict(small, robust_gains=dict(ramp=3.0)), part)
-    assert float(c.ramp) == 3.0
-    c = controllers.make("robust", dict(small, robust_gains=dict(ramp=3.0)), part, ramp=0.0)
-    assert type(c) is RobustStrainRegulator
-    with pytest.raises(ValueError, match="shape_from must be 'target'"):
-        controllers.make("robust", small, part, ramp=2.0, shape_from="start")
+def test_a_ramp_must_be_positive():
     with pytest.raises(ValueError, match="ramp must be > 0"):
         ScheduledStrainRegulator.shaped(PART, ARM, REF.q, ramp=0.0)
 
 
 def test_decomposed_plant_needs_a_coupling():
     """The robust laws have a partition but no fast/slow coupling: the decomposed plant
-    is refused before anything compiles, and the experiments run them on the full plant
-    only."""
-    from experiments.two_axis import plants_for
-
+    is refused before anything compiles (the experiments run them on the full plant
+    only: tests/test_experiments.py)."""
     spt = S.SPTController(PART, S.FastBackstepping(5.0, 0.5))
-    assert spt.decomposable and plants_for(spt) == ("full", "decomposed")
+    assert spt.decomposable
     for c in (_scheduled(), _robust()):
-        assert not c.decomposable and plants_for(c) == ("full",)
+        assert not c.decomposable
         with pytest.raises(ValueError, match="partition and coupling"):
             S.simulate(ARM, c, REF, t1=0.1, plant="decomposed")
     assert not S.PDController(5.0, 0.5).decomposable

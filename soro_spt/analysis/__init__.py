@@ -19,7 +19,17 @@ from .metrics import (
     wall_to,
 )
 from .extrapolate import LinearModes, continuous_modes, linear_settling, wall_per_simulated_second
-from .model_error import ERROR_PARAMETERS, box_corners, box_members, model_arm
+from .model_error import (
+    ERROR_PARAMETERS,
+    EXACT_AND_CORNERS,
+    box_corners,
+    box_members,
+    error_axis,
+    error_sweeps,
+    model_arm,
+    model_error_run,
+    summarise_members,
+)
 from .runs import join, restarted, simulate_until
 
 __all__ = [
@@ -44,6 +54,11 @@ __all__ = [
     "model_arm",
     "box_members",
     "box_corners",
+    "EXACT_AND_CORNERS",
+    "error_axis",
+    "error_sweeps",
+    "model_error_run",
+    "summarise_members",
     "simulate_until",
     "join",
     "restarted",

@@ -1,15 +1,21 @@
 """Model-error boxes: the controller's model of the arm with relative errors on its
-parameters, the box of such errors and its corners."""
+parameters, the box of such errors and its corners, the batches of a robustness map,
+one run against a wrong model and the summary of such runs."""
 
 from __future__ import annotations
 
 import itertools
 
 import jax.numpy as jnp
+import numpy as np
 
+from .. import measures
 from ..arm import paper_arm
+from ..simulate import simulate
+from .metrics import metrics
 
-__all__ = ["ERROR_PARAMETERS", "model_arm", "box_members", "box_corners"]
+__all__ = ["ERROR_PARAMETERS", "EXACT_AND_CORNERS", "model_arm", "box_members", "box_corners",
+           "error_axis", "error_sweeps", "model_error_run", "summarise_members"]
 
 #: The parameters a model error acts on: Young's modulus, viscosity, density, tip load.
 ERROR_PARAMETERS = ("young", "viscosity", "density", "tip_force")
@@ -95,4 +101,95 @@ def box_members(box, groups=("nominal", "singles", "corners")) -> list[tuple[str
                 out.append((f"{key} {'+-'[sign < 0]}{100 * d:g}%", dict(zero, **{key: sign * d})))
     if "corners" in groups:
         out += box_corners(box)
+    return out
+
+
+#: The name of :func:`error_sweeps`' batch of the exact model and the box's corners.
+EXACT_AND_CORNERS = "exact_and_corners"
+
+
+def error_axis(values: int, span: float = 0.2) -> np.ndarray:
+    """``values`` relative errors from ``-span`` to ``+span`` (rounded to 12 digits, no
+    ``-0.0``)."""
+    if not (isinstance(values, int) and values >= 1):
+        raise ValueError(f"error_axis: values must be an integer >= 1, got {values!r}")
+    return np.round(np.linspace(-span, span, values), 12) + 0.0
+
+
+def error_sweeps(values: int, box, *, span: float = 0.2, corners: bool = True) -> dict:
+    """The batches of a robustness map: ``{name: {parameter: errors}}``.
+
+    One batch per parameter of ``box`` (:func:`error_axis` except 0, the others exact)
+    and :data:`EXACT_AND_CORNERS`: the exact model (all 0, first) and, with ``corners``,
+    the ``2^k`` corners of ``box`` (``{parameter: half-width}``; row-major, the last
+    parameter fastest, minus first). The exact run is shared by every parameter's curve.
+    """
+    _check_box(box, "error_sweeps")
+    d = error_axis(values, span)
+    d = d[d != 0.0]
+    names = list(box)
+    sets = {}
+    for p in names:
+        if d.size:
+            sets[p] = {q: (d if q == p else np.zeros_like(d)) for q in names}
+    if corners:
+        mesh = np.meshgrid(*[np.array([-box[p], box[p]], float) for p in names], indexing="ij")
+        corner = {p: m.reshape(-1) for p, m in zip(names, mesh)}
+    else:
+        corner = {p: np.zeros(0) for p in names}
+    sets[EXACT_AND_CORNERS] = {p: np.concatenate([[0.0], corner[p]]) for p in names}
+    return sets
+
+
+def model_error_run(plant, reference, pieces: int, errors, make_controller, **settings):
+    """One run of ``plant`` under a controller that has a wrong model of it (pure JAX,
+    never raises: a vmapped or swept member).
+
+    **Arguments:** ``plant``: the true arm; ``reference``; ``pieces``, ``errors``: the
+    model, :func:`model_arm`; ``make_controller``: ``model -> controller`` (a controller
+    that designs its gains on a model designs them on this one); ``settings``:
+    :func:`soro_spt.simulate`'s keywords (``t1``, ``hold``, ...).
+
+    **Returns:** :func:`~soro_spt.analysis.metrics` and ``status``, ``failure_time``,
+    ``steps`` (integrator steps), ``max_steps_per_period``, ``peak_error`` (the largest
+    ``max_i |q_i - q^d_i|``).
+    """
+    model = model_arm(pieces, errors)
+    sol = simulate(plant, make_controller(model), reference, model=model, throw=False,
+                   **settings)
+    return dict(metrics(sol, reference), status=sol.status, failure_time=sol.failure_time,
+                steps=jnp.sum(sol.num_steps), max_steps_per_period=jnp.max(sol.num_steps),
+                peak_error=jnp.max(measures.strain_error(sol, reference)))
+
+
+def summarise_members(rows, parameters) -> list[dict]:
+    """Per controller and parameter of a robustness map's rows: members, failures,
+    settled runs, the final error at the extremes and at 0, the worst final error and
+    the peak torque among the runs that did not fail.
+
+    **Arguments:** ``rows``: dicts with ``controller``, ``parameter`` (one of
+    ``parameters`` or ``"corner"``), ``errors`` (``{parameter: d}``), ``status``,
+    ``final_error``, ``settling_time``, ``peak_torque`` (``None`` for missing).
+    """
+    out = []
+    groups = {}
+    for r in rows:
+        groups.setdefault((r["controller"], r["parameter"]), []).append(r)
+    for (c, p), rs in groups.items():
+        if p == "corner":
+            total = [sum(r["errors"][q] for q in parameters) for r in rs]
+            lo, hi, zero = rs[total.index(min(total))], rs[total.index(max(total))], None
+        else:
+            rs = sorted(rs, key=lambda r: r["errors"][p])
+            lo, hi = rs[0], rs[-1]
+            zero = next((r for r in rs if r["errors"][p] == 0.0), None)
+        ok = [r["final_error"] for r in rs if r["status"] == 0 and r["final_error"] is not None]
+        out.append(dict(controller=c, parameter=p, members=len(rs),
+                        failed=sum(r["status"] != 0 for r in rs),
+                        settled=sum(r["settling_time"] is not None for r in rs),
+                        final_lo=lo["final_error"], final_hi=hi["final_error"],
+                        final_0=None if zero is None else zero["final_error"],
+                        worst=max(ok) if ok else None,
+                        peak=max((r["peak_torque"] for r in rs if r["status"] == 0
+                                  and r["peak_torque"] is not None), default=None)))
     return out

@@ -8,10 +8,11 @@ from .common import (CURVATURE_RATE_UNIT, CURVATURE_UNIT, ERROR_LABEL, FAILED_CO
 from .comparisons import gain_heatmaps, wall_time_points
 from .histories import error_histories, lyapunov_histories, run_error_histories, strain_histories
 from .maps import radius_label, spectral_radius_map
+from .robustness import robustness_maps
 from .shapes import backbone_snapshots
 
 __all__ = ["CURVATURE_RATE_UNIT", "CURVATURE_UNIT", "ERROR_LABEL", "FAILED_COLOR", "STRAIN_LABELS",
            "STRETCH_RATE_UNIT", "STRETCH_UNIT", "backbone_snapshots", "error_histories",
            "figure", "gain_heatmaps", "lyapunov_histories", "pyplot", "radius_label",
-           "run_error_histories", "save_figure", "spectral_radius_map",
+           "robustness_maps", "run_error_histories", "save_figure", "spectral_radius_map",
            "strain_histories", "wall_time_points"]

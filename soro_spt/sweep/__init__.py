@@ -42,10 +42,11 @@ import numpy as np
 from jax.experimental import multihost_utils
 
 from . import _execute, _store
-from ._execute import LAYOUTS, default_chunk_size, default_layout
+from ._execute import LAYOUTS, default_chunk_size, default_layout, shared_chunk_size
+from ._store import tree_digest
 
 __all__ = ["grid", "sweep", "SweepResult", "Chunk", "batch_size", "members", "default_layout",
-           "default_chunk_size", "LAYOUTS"]
+           "default_chunk_size", "shared_chunk_size", "tree_digest", "LAYOUTS"]
 
 
 def grid(**axes) -> dict[str, np.ndarray]:

@@ -43,6 +43,22 @@ def default_chunk_size(devices=None) -> int:
     return MEMBERS_PER_DEVICE * len(devices)
 
 
+def shared_chunk_size(sizes, devices: int) -> int:
+    """Members per chunk for several sweeps that share one compiled chunk shape: a
+    multiple of ``devices`` (at most ``MEMBERS_PER_DEVICE`` per device) that pads the
+    fewest members over sweeps of ``sizes`` members; ties go to the larger chunk."""
+    if not (isinstance(devices, int) and devices >= 1):
+        raise ValueError(f"devices must be an integer >= 1, got {devices!r}")
+    if not sizes or any(not (isinstance(n, int) and n >= 1) for n in sizes):
+        raise ValueError(f"sizes must be member counts >= 1, got {sizes!r}")
+    best = None
+    for c in range(devices, MEMBERS_PER_DEVICE * devices + 1, devices):
+        padded = sum(-(-n // c) * c for n in sizes)
+        if best is None or padded <= best[0]:
+            best = (padded, c)
+    return best[1]
+
+
 def check_layout(layout, devices) -> str:
     """The layout to use (``"auto"`` resolved), warning where it can deadlock."""
     if layout not in LAYOUTS:

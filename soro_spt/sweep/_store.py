@@ -41,6 +41,18 @@ def fingerprint(params, metadata) -> str:
     return h.hexdigest()
 
 
+def tree_digest(tree) -> str:
+    """A short digest of a pytree's structure and array values (e.g. a controller: part
+    of a sweep's metadata, so that a changed one is a new sweep, never a stale resume)."""
+    import equinox as eqx
+
+    leaves, treedef = jax.tree_util.tree_flatten(eqx.filter(tree, eqx.is_array))
+    h = hashlib.sha256(str(treedef).encode())
+    for x in leaves:
+        h.update(np.ascontiguousarray(np.asarray(x)).tobytes())
+    return h.hexdigest()[:16]
+
+
 def atomic_write(path: str, write: Callable[[Any], None], mode="wb"):
     d = os.path.dirname(path) or "."
     fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=os.path.basename(path))
