@@ -30,10 +30,9 @@ DEFAULTS = dict(pieces=CONFIG["pieces"], fast=CONFIG["fast"], t1=CONFIG["t1"],
                 h_fast=CONFIG["h_fast"], slow_every=CONFIG["slow_every"], steps=30)
 #: --quick: a 3-piece arm (2 fast), 2 s horizon at h_f = 0.02 s, 3 Adam steps.
 QUICK = dict(pieces=3, fast=2, t1=2.0, h_fast=0.02, slow_every=5, steps=3)
-QUICK_COST = ("3 pieces (2 fast), 2 s horizon, h_f = 0.02 s, 3 Adam steps. Measured on a "
-              "quiet 2-core CPU: 42 s from an empty compilation cache, 38 s of it "
-              "compiling the forward-mode gradient (the one program of the run; --mode "
-              "reverse: 2.2 min), 23 s from a warm one")
+QUICK_COST = ("3 pieces (2 fast), 2 s horizon, h_f = 0.02 s, 3 Adam steps: its cost is "
+              "compiling the forward-mode gradient, the one program of the run (--mode "
+              "reverse compiles for longer)")
 PAPER_GAINS = {"kp": CONFIG["kp"], "kd": CONFIG["kd"], "tau": 1.0}
 
 
@@ -118,57 +117,6 @@ def closed_loop(a):
     return run, reference
 
 
-def _log_if_wide(ax, values):
-    """A log y axis when the positive values span more than a decade."""
-    import numpy as np
-
-    v = np.asarray(values, float)
-    v = v[np.isfinite(v)]
-    if v.size and v.min() > 0 and v.max() > 10 * v.min():
-        ax.set_yscale("log")
-
-
-def figure(res, path):
-    """Cost, fast gains (dimensionless) and slow time scale (s) against the iteration."""
-    import numpy as np
-
-    from soro_spt import plotting
-
-    plt = plotting.pyplot()
-    fast = [k for k in ("kp", "kd") if k in res.gains]
-    panels = 1 + bool(fast) + ("tau" in res.gains)
-    fig, axes = plt.subplots(1, panels, figsize=(4.4 * panels, 3.8), layout="constrained",
-                             squeeze=False)
-    axes = axes[0]
-    it = np.arange(len(res.costs))
-    best = int(np.nanargmin(res.costs)) if np.any(np.isfinite(res.costs)) else None
-    axes[0].plot(it, res.costs, "o-")
-    _log_if_wide(axes[0], res.costs)
-    if best is not None:
-        axes[0].plot(best, res.costs[best], "*", ms=14, color="tab:red", label="lowest J (kept)")
-        axes[0].legend(fontsize=8)
-    axes[0].set_ylabel("cost J (strain$^2$ s)")
-    axes[0].set_title("closed-loop cost", fontsize=10)
-    k = 1
-    if fast:
-        for name in fast:
-            axes[k].plot(it, res.gains[name], "o-", label={"kp": "Kp", "kd": "Kd"}[name])
-        _log_if_wide(axes[k], np.concatenate([res.gains[name] for name in fast]))
-        axes[k].set_ylabel("fast-layer gain (1)")
-        axes[k].set_title("fast gains Kp, Kd", fontsize=10)
-        axes[k].legend(fontsize=8)
-        k += 1
-    if "tau" in res.gains:
-        axes[k].plot(it, res.gains["tau"], "o-", color="tab:green")
-        axes[k].set_ylabel(r"$\tau$ (s)")
-        axes[k].set_title(r"slow time scale $\tau$", fontsize=10)
-    for ax in axes:
-        ax.set_xlabel("Adam iteration")
-        ax.grid(alpha=0.3, which="both")
-        ax.set_xticks(it)
-    return plotting.save_figure(fig, path)
-
-
 def main(argv=None):
     return cli.main(_main, argv)
 
@@ -243,7 +191,9 @@ def _main(argv):
           f"{cli.fmt(res.compile_time)} s)")
     figs = []
     if not a.no_figures:
-        figs.append(figure(res, os.path.join(a.out, "tune_gains.png")))
+        from soro_spt import plotting
+
+        figs.append(plotting.tuning_history(res, os.path.join(a.out, "tune_gains.png")))
         print("figure:", figs[0])
     iterations = [dict(iteration=i, cost=float(res.costs[i]),
                        **{k: float(v[i]) for k, v in res.gains.items()},

@@ -37,7 +37,9 @@ def test_tune_figure_is_written(tmp_path):
                             "tau": np.array([1.0, 0.9, 0.8])},
                      grads={}, aux=None, final_gains={}, best=2, wall_time=0.0,
                      compile_time=0.0)
-    path = tune_gains.figure(res, str(tmp_path / "sub" / "tune_gains.png"))
+    from soro_spt import plotting
+
+    path = plotting.tuning_history(res, str(tmp_path / "sub" / "tune_gains.png"))
     with open(path, "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
 

@@ -10,9 +10,10 @@ from .histories import error_histories, lyapunov_histories, run_error_histories,
 from .maps import radius_label, spectral_radius_map
 from .robustness import robustness_maps
 from .shapes import backbone_snapshots
+from .tuning import tuning_history
 
 __all__ = ["CURVATURE_RATE_UNIT", "CURVATURE_UNIT", "ERROR_LABEL", "FAILED_COLOR", "STRAIN_LABELS",
            "STRETCH_RATE_UNIT", "STRETCH_UNIT", "backbone_snapshots", "error_histories",
            "figure", "gain_heatmaps", "lyapunov_histories", "pyplot", "radius_label",
            "robustness_maps", "run_error_histories", "save_figure", "spectral_radius_map",
-           "strain_histories", "wall_time_points"]
+           "strain_histories", "tuning_history", "wall_time_points"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .common import figure, pyplot, save_figure
+from .common import figure, save_figure
 
 
 def wall_time_points(rows, path, *, title="time to steady state (filled: measured; open: "
