@@ -26,7 +26,8 @@ and arm size; use --pieces to pick arm sizes.
 Wall time to steady state: the compiled run's wall time (compilation reported
 apart) up to the settling time (within a run, by the share of integrator steps
 before it). Prints the table, writes Markdown (--markdown, default next to --json,
-else DIR/table.md), JSON (--json, experiments.records) and figures (DIR).
+else DIR/table.md), JSON (--json, experiments.records) and figures (DIR). Docs:
+docs/table1.md.
 """
 
 

@@ -18,7 +18,8 @@ strain) and returns a :class:`soro_spt.control.Controller` for its arm:
   on the path's inertia (``ScheduledStrainRegulator.shaped``).
 
 ``INITIAL_GAINS``: starting gains for tuning the controllers whose gains are not
-``kp``, ``kd``. Derivations and measurements: docs/controllers.md.
+``kp``, ``kd``. Derivations: docs/controllers.md; measurements: docs/table1.md,
+docs/robustness.md, docs/sampled_data.md and docs/which_controller.md.
 """
 
 from __future__ import annotations

@@ -16,8 +16,7 @@ from experiments import paper, two_axis
 CONFIG = paper.EXPERIMENT_2
 #: --quick: the same arm, gains and horizon, h_f = 0.02 s, h_s = 0.1 s, full plant only.
 QUICK = dict(CONFIG, h_fast=0.02, slow_every=5)
-QUICK_COST = ("the full plant only, h_f = 0.02 s. Measured on a quiet 2-core CPU: 19 s "
-              "from an empty compilation cache (mostly compilation), 10 s from a warm one")
+QUICK_COST = "the full plant only, h_f = 0.02 s (its cost is mostly compilation)"
 
 
 def main(argv=None):

@@ -17,7 +17,8 @@ EXPERIMENT_1 = dict(pieces=6, fast=4, kp=5.0, kd=0.5, strain=(0.0, 0.0, 0.0, 1.0
 #: Experiment 2: five-axis strain regulation, 10 pieces (6 fast / 4 slow), Kp = 10, Kd = 2.
 #: ``robust_gains``: the robust regulator approaches this set point over an 8 s path with
 #: its stiffness scheduled on the path's inertia (``ScheduledStrainRegulator``; with the
-#: set point's gains alone it diverges here with torques held: docs/controllers.md).
+#: set point's gains alone it diverges here with torques held: docs/robustness.md,
+#: "Experiment 2: the set point's gains fail at the default rates").
 EXPERIMENT_2 = dict(pieces=10, fast=6, kp=10.0, kd=2.0,
                     strain=(0.0, math.pi / 3, math.pi, 0.85, 0.5, math.pi / 4),
                     t1=10.0, h_fast=0.01, slow_every=10, robust_gains=dict(ramp=8.0))

@@ -22,7 +22,7 @@ perturbed simulations.
 
 Rows (--json): controller, hold, h_fast, slow_every, h_slow, spectral_radius, stable,
 dominant eigenvalue, fixed-point residual. Figure: --out/rates.png, one panel per controller and hold, the
-radius as colour and its level 1 as a black contour.
+radius as colour and its level 1 as a black contour. Docs: docs/sampled_data.md.
 """
 
 from __future__ import annotations

@@ -37,8 +37,7 @@ GROUPS = ("nominal", "singles", "corners")
 SOLVER = dict(rtol=1e-6, atol=1e-8, max_steps=4096)
 #: Design choices among the gains (static: a new program for each value).
 STATIC_GAINS = ("feedforward_rate", "damping", "coupled", "shape_from", "ramp")
-QUICK_COST = ("experiment 1, the exact model and the two density errors only; 25 s on a "
-              "quiet 2-core CPU from an empty compilation cache, 17 s from a warm one")
+QUICK_COST = "experiment 1, the exact model and the two density errors only"
 
 
 def members(groups=GROUPS):

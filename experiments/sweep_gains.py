@@ -25,11 +25,9 @@ from experiments import cli, paper, records
 
 CONFIG = paper.EXPERIMENT_1
 #: What --quick costs (2-core CPU shared with other work).
-QUICK_COST = ("SPT only, 3 x 3 grid, 8 s horizon. Measured on a quiet 2-core CPU: 15 s "
-              "from an empty compilation cache (mostly compiling the batched closed loop), "
-              "7 s from a warm one; finished chunks in --out are reused. "
-              "--controller both adds the PD sweep, about 3 min more (a stiff continuous "
-              "loop: ~5 integrator steps per period)")
+QUICK_COST = ("SPT only, 3 x 3 grid, 8 s horizon (mostly compiling the batched closed "
+              "loop); finished chunks in --out are reused. --controller both adds the PD "
+              "sweep, a stiff continuous loop: ~5 integrator steps per period")
 
 
 def _parse(argv=None):

@@ -33,8 +33,7 @@ QUICK = dict(CONFIG, h_fast=0.02, slow_every=5)
 PLANTS = ("full", "decomposed")
 #: Integrator settings of every run (per fast period).
 SOLVER = dict(rtol=1e-6, atol=1e-8, max_steps=4096)
-QUICK_COST = ("the full plant only, h_f = 0.02 s. Measured on a quiet 2-core CPU: 18 s "
-              "from an empty compilation cache (mostly compilation), 9 s from a warm one")
+QUICK_COST = "the full plant only, h_f = 0.02 s (its cost is mostly compilation)"
 
 
 def controller_names():

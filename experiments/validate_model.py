@@ -255,10 +255,7 @@ def _print_quadrature(study):
 
 QUICK_COST = ("reduced run, 5 programs: quadrature K = 6 vs 16 at one bend level, no "
               "paper-grid study, cantilevers with N = 1, 2 pieces, two energy tolerances. Its cost is "
-              "compilation, on both cores: 35 s on a quiet 2-core CPU from an empty compilation cache, "
-              "16 s from a warm one. The full run compiles 28 "
-              "programs in about 6.5 CPU-minutes: about 4 min on 2 quiet cores (measured: 28 min at "
-              "a load average of 12-20).")
+              "compilation, on every core; the full run compiles 28 programs.")
 
 
 def _print_claim(claim):
