@@ -62,8 +62,9 @@ def _parse(argv=None):
                          "exhausts it fails with status 1: SPT takes 1 step per period and PD "
                          "under 70 where they converge, so a larger budget is mostly spent on "
                          "diverging members; docs/sweeps.md)")
-    ap.add_argument("--band", type=cli.fraction, default=records.SETTLING_BAND,
-                    help="settling band, fraction of the initial error (default %(default)s)")
+    ap.add_argument("--band", type=cli.fraction, default=None,
+                    help="settling band, fraction of the initial error (default: the "
+                         "experiments' rule, soro_spt.analysis.SETTLING_BAND, 0.02)")
     ap.add_argument("--chunk-size", type=cli.positive_int, default=None,
                     help="members per chunk (default 4 per device)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -144,6 +145,7 @@ def _main(argv):
     a = _parse(argv)
     cli.check_writable(json_path=a.json, folders=(a.out,))
     jax = cli.start_jax(a, host_devices=os.cpu_count())  # every core a device
+    a.band = records.SETTLING_BAND if a.band is None else a.band  # (imports the library)
     if a.coordinator:
         jax.distributed.initialize(coordinator_address=a.coordinator,
                                    num_processes=a.num_processes, process_id=a.process_id)
