@@ -75,7 +75,7 @@ def _single_rate_design(sol, ctrl, h):
     es, vs = [e.copy()], [v.copy()]
     a = np.zeros_like(e)
     for i in range(len(sol.ts) - 1):
-        eps = float(sol.eps[i])
+        eps = float(sol.records["eps"][i])
         a[fi] = -2 / eps * v[fi] - (1 + 5.0 / 0.5) * e[fi] / eps**2
         a[si] = -2 * v[si] - (1 + 0.5) * e[si]
         e, v = e + h * v + 0.5 * h**2 * a, v + h * a

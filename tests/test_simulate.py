@@ -62,7 +62,7 @@ def _discrete_design(sol, ctrl):
     for i in range(len(sol.ts) - 1):
         if i % M_EVERY == 0:
             a[si] = -2 / tau * v[si] - (1 + kp_s / kr) * e[si] / tau**2
-        eps = float(sol.eps[i])
+        eps = float(sol.records["eps"][i])
         a[fi] = -2 / eps * v[fi] - (1 + kp_f / kd_f) * e[fi] / eps**2
         e, v = e + H * v + 0.5 * H**2 * a, v + H * a
         es.append(e.copy())
@@ -108,9 +108,9 @@ def test_decomposed_tracks_full_and_records(runs):
     n = 50
     assert full.ts.shape == (n + 1,) and full.q.shape == (n + 1, 18) and full.u.shape == (n, 18)
     np.testing.assert_allclose(full.ts[1:] - full.ts[:-1], H, rtol=1e-12)
-    assert full.V2.shape == full.V3.shape == full.Sigma.shape == full.eps.shape == (n,)
+    assert full.records["V2"].shape == full.records["V3"].shape == full.Sigma.shape == full.records["eps"].shape == (n,)
     np.testing.assert_array_equal(full.sample_times, full.ts[:-1])
-    np.testing.assert_allclose(full.Sigma, 0.5 * full.V2 + 0.5 * full.V3, rtol=1e-12)
+    np.testing.assert_allclose(full.Sigma, 0.5 * full.records["V2"] + 0.5 * full.records["V3"], rtol=1e-12)
     assert float(full.Sigma[-1]) < 0.2 * float(full.Sigma[0])
     assert full.stats["num_steps"] == n and full.stats["num_periods"] == n
 

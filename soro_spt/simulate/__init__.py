@@ -40,7 +40,9 @@ under a transformation.
 from __future__ import annotations
 
 import equinox as eqx
+import equinox.internal as eqxi
 import jax
+import jax.numpy as jnp
 
 from ..arm import Arm
 from ..control.protocol import Controller
@@ -59,6 +61,13 @@ from ._solution import (
     Solution,
     raise_if_failed,
 )
+
+#: The error of a run simulated with ``differentiation=None`` and then differentiated.
+NOT_DIFFERENTIATED = (
+    "simulate(..., differentiation=None) was differentiated: a run that is not "
+    "differentiated takes an explicit solver's steps by error control alone, and on a stiff "
+    "loop its derivatives are wrong; pass differentiation='reverse' (jax.grad) or "
+    "'forward' (jax.jvp, jax.jacfwd)")
 
 __all__ = ["simulate", "simulate_spt", "simulate_pd", "stiff_solver", "ViscoelasticSplit",
            "Noise", "Solution",
@@ -83,7 +92,7 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
              hold: str = "acceleration", model: Arm | None = None, solver=None,
              rtol: float = 1e-6, atol: float = 1e-8, max_steps: int = 4096, u_max=None,
              noise: Noise | None = None, delay: float = 0.0, throw: bool = True, q0=None,
-             qd0=None, held0=None, differentiation: str = "reverse") -> Solution:
+             qd0=None, held0=None, differentiation: str | None = None) -> Solution:
     r"""Run ``controller`` on ``arm`` from ``t = 0`` to ``t1`` (module docstring).
 
     **Arguments:**
@@ -104,10 +113,15 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
     - ``q0``, ``qd0``: initial state, default the straight rod at rest; ``held0``: the
       controller's held pytree at the start (default ``controller.init``; e.g. the
       ``held`` of an earlier :class:`Solution` to continue it).
-    - ``differentiation``: ``"reverse"`` (default: ``jax.grad``, ``jax.vjp``) or
+    - ``differentiation``: how the run will be differentiated: ``None`` (default: not
+      at all; differentiating it raises), ``"reverse"`` (``jax.grad``, ``jax.vjp``) or
       ``"forward"`` (``jax.jvp``, ``jax.jacfwd``: no reverse pass, so it compiles in well
       under half the time; for a few parameters, e.g. ``soro_spt.tune(..., mode="forward")``).
-      Static. docs/tuning.md compares the two.
+      A differentiated run with an explicit solver caps its steps inside the solver's
+      stability region for the loop's stiffest mode (estimated at every period): on a
+      stiff loop the error control of the solution alone lets steps through at which the
+      sensitivities grow without bound, and the derivative is wrong while the solution
+      is right. Static. docs/tuning.md, "Gradients you can trust".
 
     **Returns:** a :class:`Solution` on the fast grid.
     """
@@ -130,7 +144,11 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
     if noise is not None and not isinstance(noise, Noise):
         raise TypeError(f"noise must be a soro_spt.Noise or None, got {type(noise).__name__}")
     q0, qd0 = initial_state(arm, q0, qd0)
-    sol = run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, cfg)
+    inputs = (arm, model, controller, reference, q0, qd0, held0, u_max, noise)
+    if cfg.differentiation is None:
+        inputs = eqxi.nondifferentiable(inputs, msg=NOT_DIFFERENTIATED)
+    # h_fast traced: runs that differ only in it share one program.
+    sol = run(*inputs, jnp.asarray(float(h_fast), q0.dtype), cfg)
     if not throw:
         return sol
     if isinstance(sol.status, jax.core.Tracer):
@@ -140,7 +158,7 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
                             "non-finite state); rerun with throw=False and read "
                             "Solution.status, failure_time, failure_q, failure_qd")
     return raise_if_failed(sol, "simulate",
-                           f" (max_steps = {cfg.max_steps} per period of {cfg.h:g} s)")
+                           f" (max_steps = {cfg.max_steps} per period of {float(h_fast):g} s)")
 
 
 def simulate_spt(arm, controller, reference, **kwargs) -> Solution:

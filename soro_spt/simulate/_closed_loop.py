@@ -24,10 +24,12 @@ def _plant_args(arm, model, controller, held, u, u_max, torque_hold):
 
 
 @eqx.filter_jit
-def run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, cfg: Settings) -> Solution:
-    """Simulate ``cfg.num_fast`` fast periods from ``(q0, qd0)`` and the controller's
-    ``held0`` (``None``: ``controller.init``); arguments checked."""
-    h, m = cfg.h, cfg.slow_every
+def run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, h,
+        cfg: Settings) -> Solution:
+    """Simulate ``cfg.num_fast`` fast periods of ``h`` seconds (a traced scalar) from
+    ``(q0, qd0)`` and the controller's ``held0`` (``None``: ``controller.init``);
+    arguments checked."""
+    m = cfg.slow_every
     ctrl_arm = arm if model is None else model
     torque_hold = cfg.hold == "torque"
     decomposed = cfg.plant == "decomposed"
@@ -45,8 +47,11 @@ def run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, cfg: Se
         measured, past = sensor.read(k, y, past)
         return Sample(ctrl_arm, t, measured, reference(t)), past
 
+    cap = cfg.stability_cap
+
     def fast_period(carry, j, k):
-        y, held, past, dt, fail = carry
+        y, held, past, dt, probe, fail = carry
+        first = (k == 0) & (j == 0)
         at, past = point(k * m + j, y, past)
         if not decomposed:  # the slow layer first, when its rate ticks
             held = sample_slow_if(controller, at, held, j == 0)
@@ -58,46 +63,56 @@ def run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, cfg: Se
         if decomposed:
             (q_f, q_s), (qd_f, qd_s) = split(part, y[0]), split(part, y[1])
             args.update(frozen=(q_s, qd_s), coupling=controller.coupling(held)[0])
-            (q_f, qd_f), steps, acc, code = advance(fast_row, (q_f, qd_f), at.t, h, args, dt,
-                                                    fail.failed, cfg)
+            (q_f, qd_f), steps, acc, code, probe = advance(
+                fast_row, (q_f, qd_f), at.t, h, args, dt, fail.failed, cfg, probe=probe,
+                first=first)
             y1 = (merge(part, q_f, q_s), merge(part, qd_f, qd_s))
         else:
             f0 = (y[1], at.terms.accelerations(u)) if share_first_stage else None
-            y1, steps, acc, code = advance(full_field, y, at.t, h, args, dt, fail.failed, cfg,
-                                           f0=f0)
+            y1, steps, acc, code, probe = advance(full_field, y, at.t, h, args, dt,
+                                                  fail.failed, cfg, f0=f0, probe=probe,
+                                                  first=first)
         fail = fail.record(code, at.t, *y)
         out = dict(q=y[0], qd=y[1], u=u, num_steps=steps, records=records)
-        return (y1, held, past, next_dt(h, acc, dt), fail), out
+        return (y1, held, past, next_dt(h, acc, dt), probe, fail), out
 
     def slow_period(carry, k):
-        y, held, past, dt, dt_slow, fail = carry
+        y, held, past, dt, dt_slow, probe, probe_slow, fail = carry
         if decomposed:  # the slow layer, and what the slow thread holds over the period
             at, _ = point(k * m, y, past)  # the same reading as the first fast sample's
             held = sample(controller, at, held, "slow")
             held_tick = sample(controller, at, held, "fast")
             u_tick = output(controller, at, held_tick, torque_hold, u_max)
-        (y1, held, past, dt, fail), out = jax.lax.scan(
-            lambda c, j: fast_period(c, j, k), (y, held, past, dt, fail), jnp.arange(m))
+        (y1, held, past, dt, probe, fail), out = jax.lax.scan(
+            lambda c, j: fast_period(c, j, k), (y, held, past, dt, probe, fail), jnp.arange(m))
         if decomposed:
             (q_f, q_s), (qd_f, qd_s) = split(part, y[0]), split(part, y[1])
             args = _plant_args(arm, model, controller, held_tick, u_tick, u_max, torque_hold)
             args.update(frozen=(q_f, qd_f), coupling=controller.coupling(held_tick)[1])
-            (q_s, qd_s), steps, acc, code = advance(slow_row, (q_s, qd_s), at.t, m * h, args,
-                                                    dt_slow, fail.failed, cfg)
+            (q_s, qd_s), steps, acc, code, probe_slow = advance(
+                slow_row, (q_s, qd_s), at.t, m * h, args, dt_slow, fail.failed, cfg,
+                probe=probe_slow, first=k == 0)
             fail = fail.record(code, at.t, *y)
             y1 = (merge(part, split(part, y1[0])[0], q_s), merge(part, split(part, y1[1])[0], qd_s))
             dt_slow = next_dt(m * h, acc, dt_slow)
             out["num_slow_steps"] = steps
-        return (y1, held, past, dt, dt_slow, fail), out
+        return (y1, held, past, dt, dt_slow, probe, probe_slow, fail), out
 
     y0 = (q0, qd0)
     past0 = sensor.init(y0)
     first, _ = point(0, y0, past0)
     if held0 is None:
         held0 = controller.init(*first.args())
+    probes = (None, None)
+    if cap is not None:  # one power-iteration vector per integrated field
+        if decomposed:
+            (q_f, q_s), (qd_f, qd_s) = split(part, q0), split(part, qd0)
+            probes = (cap.start((q_f, qd_f)), cap.start((q_s, qd_s)))
+        else:
+            probes = (cap.start(y0), None)
     carry0 = (y0, held0, past0, jnp.asarray(h, q0.dtype), jnp.asarray(m * h, q0.dtype),
-              Failure.none(q0))
-    (yT, heldT, _, _, _, fail), out = jax.lax.scan(jax.checkpoint(slow_period), carry0,
+              *probes, Failure.none(q0))
+    (yT, heldT, _, _, _, _, _, fail), out = jax.lax.scan(jax.checkpoint(slow_period), carry0,
                                                     jnp.arange(cfg.num_slow))
     n = cfg.num_fast
     flatten = lambda v: v.reshape((n,) + v.shape[2:])  # noqa: E731

@@ -31,7 +31,8 @@ def adjoint(cfg: Settings):
     """diffrax's adjoint for ``cfg.differentiation``: forward mode, or the reverse
     adjoint that checkpoints a period's steps online (its number of checkpoints chosen by
     diffrax from ``max_steps``; storing every step was measured and not adopted:
-    docs/performance.md)."""
+    docs/performance.md). ``None`` (not differentiated) runs the same primal program as
+    ``"reverse"``."""
     if cfg.differentiation == "forward":
         return diffrax.ForwardMode()
     return diffrax.RecursiveCheckpointAdjoint()
@@ -42,20 +43,27 @@ def all_finite(tree) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
 
 
-def advance(field, y, t0, h, args, dt0, frozen, cfg: Settings, f0=None):
+def advance(field, y, t0, h, args, dt0, frozen, cfg: Settings, f0=None, probe=None,
+            first=False):
     """Solve over one period (zero length when ``frozen``: a failed run stays put).
 
     ``f0``: ``field(t0, y, args)`` if the caller has it already (only for a solver whose
     :meth:`~soro_spt.simulate._stiff.Unsplit.takes_first_stage`): the solver starts from
-    it instead of evaluating it again. Returns ``(y1, steps, accepted, code)``; on
-    failure ``y1`` is the input ``y``.
+    it instead of evaluating it again. ``probe``: the power iteration's vector of
+    ``cfg.stability_cap`` (``None`` where there is no cap), ``first`` whether this is
+    the run's first period. Returns ``(y1, steps, accepted, code, probe')``; on failure
+    ``y1`` is the input ``y``.
     """
     t1 = t0 + jnp.where(frozen, 0.0, h)
     terms, args = cfg.solver.terms(field, y, args)
+    dtmax = None
+    if probe is not None:
+        dtmax, probe = cfg.stability_cap.bound(cfg.solver.explicit_field(field), t0, y,
+                                               args, probe, first)
     sol = diffrax.diffeqsolve(
         terms, cfg.solver.solver, t0, t1, None, y, args,
         stepsize_controller=StepCarriedPID(rtol=cfg.rtol, atol=cfg.atol,
-                                           first_dt=jnp.asarray(dt0)),
+                                           first_dt=jnp.asarray(dt0), dtmax=dtmax),
         max_steps=cfg.max_steps, throw=False, saveat=diffrax.SaveAt(t1=True),
         solver_state=None if f0 is None else cfg.solver.first_stage_state(f0),
         adjoint=adjoint(cfg))
@@ -66,7 +74,7 @@ def advance(field, y, t0, h, args, dt0, frozen, cfg: Settings, f0=None):
     code = jnp.where((code == SUCCESS) & ~all_finite(y1), NONFINITE, code)
     good = code == SUCCESS
     y1 = jax.tree_util.tree_map(lambda a, b: jnp.where(good, a, b), y1, y)
-    return y1, sol.stats["num_steps"], sol.stats["num_accepted_steps"], code
+    return y1, sol.stats["num_steps"], sol.stats["num_accepted_steps"], code, probe
 
 
 def next_dt(h, accepted, dt):

@@ -19,22 +19,25 @@ __all__ = ["Settings", "Noise", "settings", "initial_state", "check_model", "che
 PLANTS = ("full", "decomposed")
 HOLDS = ("acceleration", "torque")
 #: How a run is differentiated: ``"reverse"`` (``jax.grad``, ``jax.vjp``: diffrax's
-#: checkpointed adjoint) or ``"forward"`` (``jax.jvp``, ``jax.jacfwd``: diffrax's
-#: forward mode; no reverse pass to compile, for a few parameters).
-DIFFERENTIATION = ("reverse", "forward")
+#: checkpointed adjoint), ``"forward"`` (``jax.jvp``, ``jax.jacfwd``: diffrax's
+#: forward mode; no reverse pass to compile, for a few parameters), or ``None`` (not
+#: at all: the steps of an explicit solver are not capped for its derivatives, and
+#: differentiating the run raises).
+DIFFERENTIATION = ("reverse", "forward", None)
 
 
 @dataclasses.dataclass(frozen=True)
 class Settings:
     """Static settings of one run (hashable: part of the compiled function's key).
 
-    ``num_slow`` slow periods of ``slow_every`` fast periods of ``h`` seconds; the plant,
-    the hold, the solver and its tolerances; the measurement delay in fast periods.
+    ``num_slow`` slow periods of ``slow_every`` fast periods; the plant, the hold, the
+    solver and its tolerances; the measurement delay in fast periods. The fast period
+    itself is not here: it is a traced argument of the run, so runs that differ only in
+    ``h_fast`` (a sampling-rate map) share one compiled program.
     """
 
     num_slow: int
     slow_every: int
-    h: float
     plant: str
     hold: str
     solver: Unsplit | ViscoelasticSplit
@@ -42,11 +45,17 @@ class Settings:
     atol: float
     max_steps: int
     delay: int = 0
-    differentiation: str = "reverse"
+    differentiation: str | None = None
 
     @property
     def num_fast(self) -> int:
         return self.num_slow * self.slow_every
+
+    @property
+    def stability_cap(self):
+        """The step cap of a differentiated run (``None``: not differentiated, or a solver
+        without one): :mod:`soro_spt.simulate._stability`."""
+        return None if self.differentiation is None else self.solver.stability_cap()
 
 
 class Noise(eqx.Module):
@@ -114,7 +123,7 @@ def _positive_int(name, x):
 
 
 def settings(*, t1, h_fast, slow_every, h_slow, plant, hold, solver, rtol, atol, max_steps,
-             delay, differentiation="reverse") -> Settings:
+             delay, differentiation=None) -> Settings:
     """Check the static arguments of :func:`soro_spt.simulate` and build :class:`Settings`."""
     h = _positive_float("h_fast", h_fast)
     if h_slow is not None:
@@ -132,8 +141,9 @@ def settings(*, t1, h_fast, slow_every, h_slow, plant, hold, solver, rtol, atol,
     if hold not in HOLDS:
         raise ValueError(f"hold must be 'acceleration' or 'torque', got {hold!r}")
     if differentiation not in DIFFERENTIATION:
-        raise ValueError(f"differentiation must be 'reverse' (jax.grad) or 'forward' "
-                         f"(jax.jvp, jax.jacfwd), got {differentiation!r}")
+        raise ValueError(f"differentiation must be 'reverse' (jax.grad), 'forward' "
+                         f"(jax.jvp, jax.jacfwd) or None (not differentiated), got "
+                         f"{differentiation!r}")
     solver = as_integrator(solver, plant)
     rtol, atol = _positive_float("rtol", rtol), _positive_float("atol", atol)
     max_steps = _positive_int("max_steps", max_steps)
@@ -144,7 +154,7 @@ def settings(*, t1, h_fast, slow_every, h_slow, plant, hold, solver, rtol, atol,
     if not math.isfinite(d) or d < 0:
         raise ValueError(f"delay must be >= 0 s, got {delay!r}")
     delay_periods = 0 if d == 0 else _integer_ratio("delay", d, "h_fast", h, minimum=0)
-    return Settings(num_slow=n_slow, slow_every=int(m), h=h, plant=plant, hold=hold,
+    return Settings(num_slow=n_slow, slow_every=int(m), plant=plant, hold=hold,
                     solver=solver, rtol=rtol, atol=atol, max_steps=max_steps,
                     delay=delay_periods, differentiation=differentiation)
 

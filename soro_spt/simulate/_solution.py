@@ -13,7 +13,9 @@ __all__ = ["Solution", "SimulationError", "raise_if_failed", "Failure",
 SUCCESS, MAX_STEPS, NONFINITE, SOLVER_FAILED = 0, 1, 2, 3
 STATUS_MESSAGES = {
     SUCCESS: "success",
-    MAX_STEPS: "the integrator step budget (max_steps per period) was exhausted",
+    MAX_STEPS: ("the integrator step budget (max_steps per period) was exhausted (a "
+                "differentiated run caps an explicit solver's steps on a stiff loop: raise "
+                "max_steps or pass solver=soro_spt.stiff_solver())"),
     NONFINITE: "the state or the control became non-finite",
     SOLVER_FAILED: "the ODE solver failed",
 }
@@ -32,8 +34,9 @@ class Solution(eqx.Module):
       the held value; otherwise the value re-formed at the period's start), after
       saturation.
     - ``records``: the controller's diagnostics at its ``n`` fast samples (what it
-      computed there: at ``sample_times``, like ``u``), name -> ``(n,)`` (SPT: ``V2``,
-      ``V3``, ``Sigma``, ``eps``; PD: ``Sigma``), also as attributes.
+      computed there: at ``sample_times``, like ``u``), name -> ``(n,)``, e.g. SPT's
+      ``V2``, ``V3``, ``Sigma``, ``eps``, PD's ``Sigma`` (the controller's
+      ``diagnostics``: the solution itself knows no controller).
     - ``num_steps`` ``(n,)``: integrator steps (accepted + rejected) per period;
       ``num_slow_steps`` ``(n_slow,)`` for the decomposed plant's slow solves.
     - ``held``: the controller's held pytree at the end (pass it as ``held0`` to continue
@@ -68,23 +71,9 @@ class Solution(eqx.Module):
 
     @property
     def Sigma(self):
-        """The controller's (composite) Lyapunov function at the samples, if it has one."""
+        """The controller's Lyapunov function at the samples (``records["Sigma"]``), if its
+        diagnostics have one (every other diagnostic: ``records[name]``)."""
         return self.records.get("Sigma")
-
-    @property
-    def V2(self):
-        """SPT: the fast subsystem's Lyapunov function."""
-        return self.records.get("V2")
-
-    @property
-    def V3(self):
-        """SPT: the slow subsystem's Lyapunov function."""
-        return self.records.get("V3")
-
-    @property
-    def eps(self):
-        """SPT: ``||M^p||_F / ||M^c||_F`` at the samples."""
-        return self.records.get("eps")
 
     @property
     def stats(self) -> dict:

@@ -39,6 +39,7 @@ import optimistix as optx
 
 from ..dynamics import solve_mass
 from ..terms import ModelTerms
+from ._stability import StabilityCap, real_stability_limit
 
 __all__ = ["ViscoelasticSplit", "Unsplit", "as_integrator", "imex_solver", "IMEX_SOLVERS"]
 
@@ -65,6 +66,17 @@ class Unsplit(eqx.Module):
         ``(first_step, f0)``: ``first_step`` false, so the stage is not re-evaluated)."""
         return jnp.asarray(False), f0
 
+    def stability_cap(self) -> StabilityCap | None:
+        """The step cap of a differentiated run: for an explicit Runge-Kutta method, from
+        its tableau's stability limit; ``None`` for any other solver."""
+        if not isinstance(self.solver, diffrax.AbstractERK):
+            return None
+        return StabilityCap(real_stability_limit(self.solver.tableau))
+
+    def explicit_field(self, field):
+        """The part of the field the method treats explicitly: all of it."""
+        return field
+
 
 class ViscoelasticSplit(eqx.Module):
     """IMEX integration of the full plant: its Kelvin-Voigt forces through the mass matrix
@@ -85,6 +97,16 @@ class ViscoelasticSplit(eqx.Module):
     def takes_first_stage(self) -> bool:
         """False: the split's terms are not the plain field (:meth:`Unsplit.takes_first_stage`)."""
         return False
+
+    def stability_cap(self) -> StabilityCap:
+        """The step cap of a differentiated run, from the explicit tableau of the IMEX
+        pair and the spectral radius of ``f_E`` (:meth:`explicit_field`)."""
+        return StabilityCap(real_stability_limit(self.solver.tableau.tableaus[0]))
+
+    def explicit_field(self, field):
+        """``f_E``, the part integrated explicitly (reads ``args`` as :meth:`terms`
+        returns them)."""
+        return _explicit(field)
 
     def terms(self, field, y, args):
         """``(MultiTerm(f_E, f_I), args with the frozen linear part)`` for one period of
