@@ -6,7 +6,8 @@
     python -m benchmarks.bench_gradient --mode forward  # the gradient by forward mode
 
 Compiles (AOT, timed apart) and runs two programs on the same closed loop: the
-forward cost J(gains) (one simulation and the cost integral) and its value and
+forward cost J(gains) (one simulation and the cost integral, ``differentiation=None``
+as a run that is only simulated) and its value and
 gradient with respect to the log gains, as ``soro_spt.tune`` computes it: reverse
 mode through the simulation (diffrax's checkpointed adjoint inside each period, one
 stored state per slow period) or, with --mode forward, forward mode (``jax.jacfwd``,
@@ -78,15 +79,17 @@ def _main(argv=None):
     names = GAINS[a.controller]
     g0 = {"kp": config["kp"], "kd": config["kd"], "tau": 1.0}
 
-    def cost(gains, arm, ref):
+    def cost(gains, arm, ref, differentiation=a.mode):
         ctrl = controllers.make(a.controller, config, partition, **gains)
         sol = soro_spt.simulate(arm, ctrl, ref, t1=a.t1, h_fast=config["h_fast"],
                                 slow_every=config["slow_every"], rtol=a.rtol, atol=a.atol,
-                                max_steps=a.max_steps, throw=False, differentiation=a.mode)
+                                max_steps=a.max_steps, throw=False,
+                                differentiation=differentiation)
         return measures.cost(sol, ref, **DEFAULT_COST_WEIGHTS)
 
     theta = {k: jnp.log(jnp.asarray(g0[k], float)) for k in names}
-    forward = lambda th, arm, ref: cost({k: jnp.exp(v) for k, v in th.items()}, arm, ref)  # noqa: E731
+    # the forward run as a user simulates it (not differentiated: no step cap, no estimate)
+    forward = lambda th, arm, ref: cost({k: jnp.exp(v) for k, v in th.items()}, arm, ref, None)  # noqa: E731
     gradient = lambda th, arm, ref: log_value_and_grad(lambda g: cost(g, arm, ref), a.mode)(th)  # noqa: E731
     programs, compile_times = {}, {}
     for name, fn in (("forward", forward), ("gradient", gradient)):

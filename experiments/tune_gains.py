@@ -65,6 +65,10 @@ def _parse(argv=None):
     ap.add_argument("--mode", choices=["forward", "reverse"], default="forward",
                     help="how the gradient is computed: forward mode, one tangent per "
                          "tuned gain (default), or reverse mode")
+    ap.add_argument("--no-check", action="store_true",
+                    help="do not check the first iterate's gradient against central "
+                         "differences (by default a relative mismatch above 1e-4 stops the "
+                         "run with both numbers: soro_spt.tune(..., check=True))")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--sweep-json", default=None, metavar="PATH",
                     help="experiments.sweep_gains JSON to compare with its best SPT grid point")
@@ -142,8 +146,9 @@ def _main(argv):
 
     t0 = time.perf_counter()
     first = contextlib.ExitStack()  # the compiling line, closed by the first iteration
+    checked = "" if a.no_check else ", its gradient checked"
     first.enter_context(cli.compiling(f"the cost gradient ({a.mode} mode through the closed "
-                                      f"loop; the first iteration)"))
+                                      f"loop; the first iteration{checked})"))
     bars = []  # the bar starts after the compiling line has ended (no mixed lines)
 
     def log(i, J, g):
@@ -156,7 +161,7 @@ def _main(argv):
 
     try:
         res = tune(cost, init, steps=a.steps, learning_rate=a.lr, callback=log, mode=a.mode,
-                   has_aux=True)
+                   has_aux=True, check=not a.no_check)
     finally:
         first.close()
         for bar in bars:
@@ -202,7 +207,7 @@ def _main(argv):
     config = dict(arm="paper", pieces=a.pieces, fast=a.fast, strain=list(a.strain), t1=a.t1,
                   h_fast=a.h_fast, slow_every=a.slow_every, rtol=a.rtol, atol=a.atol,
                   max_steps=a.max_steps, steps=a.steps, learning_rate=a.lr, tuned=a.tune,
-                  mode=a.mode,
+                  mode=a.mode, gradient_checked=not a.no_check,
                   cost_weights=DEFAULT_COST_WEIGHTS, sweep_json=a.sweep_json,
                   settling=dict(band=records.SETTLING_BAND,
                                 min_dwell=records.SETTLING_MIN_DWELL))

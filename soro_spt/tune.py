@@ -16,6 +16,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.flatten_util import ravel_pytree
+
+from .analysis.gradients import compare
 
 __all__ = ["DEFAULT_COST_WEIGHTS", "MODES", "TuneResult", "log_cost", "log_value_and_grad", "tune"]
 
@@ -78,6 +81,32 @@ def log_value_and_grad(cost_fn: Callable[[dict], jax.Array], mode: str = "revers
     return value_and_grad
 
 
+def _check_first(step, theta, state, grad_gains, J, has_aux, mode, h, tolerance):
+    """``tune(check=True)``: the first iterate's gradient in log gains against central
+    differences, each cost from the tuning's own program."""
+    flat, unravel = ravel_pytree(theta)
+    g_theta = ravel_pytree(jax.tree_util.tree_map(lambda g, th: g * jnp.exp(th), grad_gains,
+                                                  theta))[0]
+    names = []
+    for path, leaf in jax.tree_util.tree_flatten_with_path(theta)[0]:
+        key = jax.tree_util.keystr(path)
+        names += [key] if leaf.size == 1 else [f"{key}[{i}]" for i in range(leaf.size)]
+    fd = []
+    for i, name in enumerate(names):
+        values = []
+        for sign in (1.0, -1.0):
+            out = step(unravel(flat.at[i].add(sign * h)), state)[2]
+            values.append(float(out[0] if has_aux else out))
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"tune(check=True): the cost is not finite at log{name} "
+                             f"{'+-'[int(not np.isfinite(values[0]))]} {h:g} (J(+) = "
+                             f"{values[0]}, J(-) = {values[1]}, J = {J})")
+        fd.append((values[0] - values[1]) / (2 * h))
+    gains = {k: np.asarray(jnp.exp(v)).tolist() for k, v in theta.items()}
+    compare(J, [f"log{n}" for n in names], fd, {mode: np.asarray(g_theta)}, h, tolerance,
+            who=f"tune(check=True) at gains {gains}, mode {mode!r}")
+
+
 class TuneResult(eqx.Module):
     """History of a tuning run: ``costs[i] = J(gains[i])``; ``gains`` per iteration
     (dict of arrays, leading axis = iteration, initial gains first); ``grads[i]`` =
@@ -107,6 +136,9 @@ def tune(
     callback: Callable[[int, float, dict], None] | None = None,
     mode: str = "reverse",
     has_aux: bool = False,
+    check: bool = False,
+    check_tolerance: float = 1e-4,
+    check_step: float = 1e-5,
 ) -> TuneResult:
     r"""Minimise ``cost_fn(gains)`` over positive gains from ``initial_gains``.
 
@@ -125,6 +157,12 @@ def tune(
     - ``has_aux``: ``cost_fn`` returns ``(J, aux)``, ``aux`` a pytree of arrays (e.g. the
       run's settling time and peak torque) recorded at every iterate
       (:attr:`TuneResult.aux`), computed by the same program as ``J``.
+    - ``check``: at the first iterate, compare ``dJ/dlog(gain)`` with central differences
+      of step ``check_step`` in each log gain (through the same compiled program: no
+      other compilation) and raise :class:`~soro_spt.analysis.GradientMismatch`, with
+      both numbers, when a relative error exceeds ``check_tolerance``
+      (:func:`soro_spt.analysis.check_gradient`; docs/tuning.md, "Gradients you can
+      trust"). Costs two evaluations per scalar gain.
 
     Every iterate, the last included, is evaluated by one compiled program (the cost
     and its gradient; the update is discarded at the last), so the run compiles once.
@@ -134,6 +172,9 @@ def tune(
     if int(steps) != steps or steps < 1:
         raise ValueError(f"steps must be a positive integer, got {steps!r}")
     gains0 = _check_gains(initial_gains)
+    for name, v in (("check_tolerance", check_tolerance), ("check_step", check_step)):
+        if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+            raise ValueError(f"tune: {name} must be a positive number, got {v!r}")
     opt = optax.adam(learning_rate) if optimizer is None else optimizer
     vg = log_value_and_grad(cost_fn, mode, has_aux=has_aux)
 
@@ -165,6 +206,9 @@ def tune(
         J = float(out[0] if has_aux else out)
         if i == 0:
             compile_time = time.perf_counter() - ti
+            if check:
+                _check_first(step, theta, state, grad, J, has_aux, mode, check_step,
+                             check_tolerance)
         grads.append({k: np.asarray(v) for k, v in grad.items()})
         if has_aux:
             auxes.append(jax.tree_util.tree_map(np.asarray, out[1]))

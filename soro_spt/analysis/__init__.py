@@ -1,10 +1,12 @@
 """Analyses of closed-loop runs: the sampled loop linearised at its equilibrium, runs
-continued until they settle, the measures every experiment reports, model-error boxes.
+continued until they settle, the measures every experiment reports, model-error boxes,
+and a check of a cost's derivatives against central differences.
 
 Above :mod:`soro_spt.simulate` and :mod:`soro_spt.measures`, below the programs
 (``experiments/``): what a program computes besides parsing and printing lives here.
 """
 
+from .gradients import GradientCheck, GradientMismatch, check_gradient
 from .linearise import PeriodMap, period_map, spectral_radius
 from .metrics import (
     SETTLING_BAND,
@@ -33,6 +35,9 @@ from .model_error import (
 from .runs import join, restarted, simulate_until
 
 __all__ = [
+    "check_gradient",
+    "GradientCheck",
+    "GradientMismatch",
     "PeriodMap",
     "period_map",
     "spectral_radius",
