@@ -45,10 +45,8 @@ plugins:
 hooks:
   - docs/_hooks.py
 
-# api/analysis.md documents soro_spt.analysis: excluded while that package does not exist.
 exclude_docs: |
   _hooks.py
-  api/analysis.md
 
 validation:
   omitted_files: warn
@@ -77,6 +75,7 @@ nav:
       - Controllers: api/control.md
       - Simulation: api/simulate.md
       - Measures: api/measures.md
+      - Analysis: api/analysis.md
       - Gain tuning: api/tune.md
       - Sweeps: api/sweep.md
       - Reference oracles: api/reference.md
@@ -93,3 +92,4 @@ nav:
       - notebook/2026-12-20-scheduled-path.md
       - notebook/2026-12-20-sweep-throughput.md
       - notebook/2026-12-20-test-suite.md
+      - notebook/2026-12-21-stiff-gradient.md
