@@ -11,12 +11,16 @@ integral states of a controller with a wrong model) and ``dP/dz`` there by
 ``jax.jacfwd`` through the simulator (``differentiation="forward"``). The sampled loop
 is locally stable at ``z*`` iff :func:`spectral_radius` ``< 1``.
 
-At ``z*`` exactly the solver's error estimate is zero, so its step-size control takes
-one step per period and the forward-mode tangent would be that step's (the
-integrator's stability function, not the arm's flow). The Jacobian is therefore the
-mean of the Jacobians at ``z* + d`` and ``z* - d`` (``d``: ``step`` times
-``max(1, |z*|)`` with alternating signs), where the steps resolve the perturbation:
-the first-order change of the Jacobian cancels, the error is ``O(step^2)``.
+At ``z*`` exactly the solver's error estimate is zero: error control alone would take
+one step per period, and even with the steps of a differentiated run capped inside the
+stability region (:func:`soro_spt.simulate`, ``differentiation="forward"``) nothing
+controls the tangents' accuracy there (the sampled PD map's radius over ten periods
+then differs from the tenth power of one period's by 7e-6 relative). The Jacobian is
+therefore the mean of the Jacobians at ``z* + d`` and ``z* - d`` (``d``: ``step``
+times ``max(1, |z*|)`` with alternating signs), where the error control resolves the
+perturbation: the first-order change of the Jacobian cancels, the error is
+``O(step^2)``. The fixed point's residual is ``P(z) - z`` at ``z`` itself (the mean of
+``P(z* +- d)`` is off by ``O(step^2)``, which Newton's method would chase).
 """
 
 from __future__ import annotations
@@ -80,11 +84,11 @@ def spectral_radius(J):
     return float(np.abs(ev[k])), complex(ev[k])
 
 
-@eqx.filter_jit
 def _map_and_jacobian(arm, model, controller, reference, z, template, settings):
-    """``(P(z), dP/dz, steps, status)`` of one slow period. One program per static
-    settings, controller structure and arm shape: the gains, the arms' parameters, the
-    held template's arrays and ``z`` are traced (``settings``: ``(name, value)`` pairs)."""
+    """``(P(z), dP/dz, steps, status)`` of one slow period: ``jax.jacfwd`` of the
+    simulator's own compiled closed loop (not jitted around it, so ``h_fast``, traced in
+    the simulator, does not key a program: one per controller structure, arm shape and
+    the other static settings; ``settings``: ``(name, value)`` pairs)."""
     settings = dict(settings)
     n = arm.dof
     dyn, rest = eqx.partition(template, eqx.is_inexact_array)
@@ -162,9 +166,8 @@ def period_map(arm, controller, reference, *, h_fast: float, slow_every: int = 1
     q_d = jnp.asarray(reference(0.0)[0])
     zero = jnp.zeros_like(q_d)
     if held is None:  # one period of samples at the target
-        first = eqx.filter_jit(lambda a, m, c: simulate(
-            a, c, reference, q0=q_d, qd0=zero, model=m, throw=False, **cfg))(arm, model,
-                                                                               controller)
+        first = simulate(arm, controller, reference, q0=q_d, qd0=zero, model=model,
+                         throw=False, **cfg)  # the simulator's program: h_fast traced
         held = restarted(first.held, h_s)
     dyn, rest = eqx.partition(held, eqx.is_inexact_array)
     v, unravel = ravel_pytree(dyn)
@@ -175,14 +178,13 @@ def period_map(arm, controller, reference, *, h_fast: float, slow_every: int = 1
     def evaluate(z):
         d = step * np.maximum(1.0, np.abs(z)) * signs
         outs = [_map_and_jacobian(arm, model, controller, reference, jnp.asarray(z + s * d),
-                                  held, frozen) for s in (1, -1)]
+                                  held, frozen) for s in (0, 1, -1)]
         bad = [int(o[3]) for o in outs if int(o[3]) != 0]
         if bad:
             raise RuntimeError(f"period_map: the period's simulation failed (status {bad[0]}); "
                                f"raise max_steps or check the loop")
-        Pz = 0.5 * (np.asarray(outs[0][0]) + np.asarray(outs[1][0]))
-        J = 0.5 * (np.asarray(outs[0][1]) + np.asarray(outs[1][1]))
-        return Pz, J, int(outs[0][2])
+        J = 0.5 * (np.asarray(outs[1][1]) + np.asarray(outs[2][1]))
+        return np.asarray(outs[0][0]), J, int(outs[1][2])
 
     Pz, J, steps = evaluate(z)
     residual = float(np.abs(Pz - z).max())
