@@ -95,7 +95,7 @@ def tune_one(name, config, arm, partition, ref, u_max, run_settings, solver, a):
 
     try:
         res = tune(cost, g0, steps=a.fair_steps, learning_rate=FAIR_LEARNING_RATE,
-                   callback=log, mode=a.fair_mode)
+                   callback=log, mode=a.fair_mode, check=True)
     except (TypeError, ValueError, NotImplementedError) as err:
         print(f"    skipped {name}: {str(err).splitlines()[0]}", flush=True)
         return None
