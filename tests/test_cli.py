@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from benchmarks import bench_compile, bench_regulation, bench_stiff
-from experiments import cli, five_axis, records, robust_box, sweep_gains, tune_gains, two_axis
+from experiments import (cli, five_axis, gradient_check, records, robust_box, sweep_gains,
+                         tune_gains, two_axis)
 from soro_spt import precision
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -47,6 +48,9 @@ BAD = [
     (sweep_gains, ["--coordinator", "127.0.0.1:1"], "--num-processes"),
     (tune_gains, ["--pieces", "3", "--fast", "3"], "--fast must be in 1..2"),
     (tune_gains, ["--lr", "-1"], "--lr"),
+    (gradient_check, ["--kp", "-1"], "--kp"),
+    (gradient_check, ["--step", "0"], "--step"),
+    (gradient_check, ["--pieces", "0"], "--pieces"),
     (tune_gains, ["--steps", "0"], "--steps"),
     (tune_gains, ["--tune", "ki"], "--tune"),
     (tune_gains, NAN_STRAIN, "--strain"),
@@ -153,9 +157,10 @@ def test_subprocess_exit_status_and_single_line():
 def test_help_imports_no_jax():
     code = """
 import sys
-from experiments import two_axis, five_axis, sweep_gains, tune_gains
+from experiments import two_axis, five_axis, sweep_gains, tune_gains, gradient_check
 from benchmarks import bench_compile, bench_regulation
-for m in (two_axis, five_axis, sweep_gains, tune_gains, bench_regulation, bench_compile):
+for m in (two_axis, five_axis, sweep_gains, tune_gains, gradient_check, bench_regulation,
+          bench_compile):
     try:
         m.main(["--help"])
     except SystemExit as e:
