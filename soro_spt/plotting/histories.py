@@ -75,7 +75,7 @@ def lyapunov_histories(sol, path, *, title="", lam=None, label=None, ylabel=None
     failed = failure_time(sol)
     keep = ts <= failed if failed is not None else np.ones(ts.shape, bool)
     for name, lab in series:
-        v = getattr(sol, name)
+        v = sol.records.get(name)
         if v is not None:
             ax.semilogy(ts[keep], positive(v)[keep], label=lab)
     if failed is not None:
