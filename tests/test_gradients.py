@@ -144,8 +144,13 @@ def test_without_the_stability_cap_the_stiff_gradient_is_wrong(monkeypatch):
     stability region; the solution is right, its tangent is not. With the cap taken off
     the same check fails by orders of magnitude more than the tolerance."""
     monkeypatch.setattr(_settings.Settings, "stability_cap", property(lambda self: None))
-    res = check_gradient(costs("pd", mode="forward", **STIFF), _theta("pd"),
-                         modes=("forward",))
+    jax.clear_caches()  # the capped program of the same settings may be cached in memory
+    try:
+        res = check_gradient(costs("pd", mode="forward", **STIFF), _theta("pd"),
+                             modes=("forward",))
+    finally:
+        monkeypatch.undo()
+        jax.clear_caches()  # later tests must not get the uncapped program
     assert res.max_error > 1e3 * TOLERANCE, res.report()
 
 
