@@ -18,7 +18,7 @@ import numpy as np
 import optax
 from jax.flatten_util import ravel_pytree
 
-from .analysis.gradients import compare
+from .analysis.gradients import compare, parameter_names
 
 __all__ = ["DEFAULT_COST_WEIGHTS", "MODES", "TuneResult", "log_cost", "log_value_and_grad", "tune"]
 
@@ -87,10 +87,7 @@ def _check_first(step, theta, state, grad_gains, J, has_aux, mode, h, tolerance)
     flat, unravel = ravel_pytree(theta)
     g_theta = ravel_pytree(jax.tree_util.tree_map(lambda g, th: g * jnp.exp(th), grad_gains,
                                                   theta))[0]
-    names = []
-    for path, leaf in jax.tree_util.tree_flatten_with_path(theta)[0]:
-        key = jax.tree_util.keystr(path)
-        names += [key] if leaf.size == 1 else [f"{key}[{i}]" for i in range(leaf.size)]
+    names = parameter_names(theta)
     fd = []
     for i, name in enumerate(names):
         values = []

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-__all__ = ["GradientCheck", "GradientMismatch", "check_gradient", "compare", "MODES"]
+__all__ = ["GradientCheck", "GradientMismatch", "check_gradient", "compare", "parameter_names", "MODES"]
 
 #: The modes :func:`check_gradient` can compare with the differences.
 MODES = ("forward", "reverse")
@@ -67,17 +67,22 @@ class GradientCheck(typing.NamedTuple):
         return "\n".join(lines)
 
 
+def parameter_names(params) -> list[str]:
+    """One name per scalar of ``params``, in ``ravel_pytree`` order: its place in the
+    pytree (``['kp']``), indexed for an array leaf (``['kp'][2]``)."""
+    names = []
+    for path, leaf in jax.tree_util.tree_flatten_with_path(params)[0]:
+        key = jax.tree_util.keystr(path)
+        size = int(np.size(leaf))
+        names += [key] if size == 1 else [f"{key}[{i}]" for i in range(size)]
+    return names
+
+
 def _directions(params, directions):
     flat, unravel = ravel_pytree(params)
     n = flat.shape[0]
     if directions is None:  # every scalar parameter, named by its place in the pytree
-        paths = jax.tree_util.tree_flatten_with_path(params)[0]
-        names = []
-        for path, leaf in paths:
-            key = jax.tree_util.keystr(path)
-            size = int(np.size(leaf))
-            names += [key] if size == 1 else [f"{key}[{i}]" for i in range(size)]
-        return names, np.eye(n), unravel, flat
+        return parameter_names(params), np.eye(n), unravel, flat
     d = np.asarray(directions, dtype=float)
     if d.ndim != 2 or d.shape[1] != n or d.shape[0] < 1 or not np.all(np.isfinite(d)):
         raise ValueError(f"check_gradient: directions must be a finite (k, {n}) array, one "
