@@ -15,6 +15,13 @@ from .energies import potential_energy as potential_energy
 from .kinematics import backbone as backbone
 from .kinematics import tip_pose as tip_pose
 from .statics import equilibrium as equilibrium
+from .actuation import Actuation as Actuation
+from .actuation import Chamber as Chamber
+from .actuation import Tendon as Tendon
+from .actuation import chamber_arm as chamber_arm
+from .actuation import efforts_for_shape as efforts_for_shape
+from .actuation import efforts_for_tip as efforts_for_tip
+from .actuation import tendon_arm as tendon_arm
 
 __version__ = "0.1.0"
 from .partition import Partition as Partition
@@ -32,6 +39,9 @@ from .control import PDController as PDController
 from .control import ComputedTorqueController as ComputedTorqueController
 from .control import RobustStrainRegulator as RobustStrainRegulator
 from .control import ScheduledStrainRegulator as ScheduledStrainRegulator
+from .control import ActuatorPID as ActuatorPID
+from .control import Allocated as Allocated
+from .control import EnergyShaping as EnergyShaping
 from .terms import ModelTerms as ModelTerms
 from .simulate import Noise as Noise
 from .simulate import SimulationError as SimulationError

@@ -2,9 +2,12 @@ r"""Static equilibrium of a PCS arm: ``s(q, 0) + u = 0``.
 
 ``s(q, 0)`` (:func:`soro_spt.noncontrol_forces` at rest) is the sum of the
 elastic force ``-K (q - q*)``, gravity/buoyancy ``Q_g(q)`` and the dead tip
-load ``Q_tip(q)``; ``u`` is a constant generalised (control) force. With
+load ``Q_tip(q)``; ``u`` is a constant generalised (control) force, to which an
+:class:`~soro_spt.actuation.Actuation` with constant efforts ``a`` adds ``B(q) a``
+(tendons and chambers: the force depends on the shape, and stays the gradient of
+a potential, ``-sum_k c_k a_k l_k(q)``). With
 ``lambda`` in ``(0, 1]`` scaling every load (``arm.gravity``, hence weight and
-buoyancy, ``arm.tip_force`` and ``u``), the loaded problem is
+buoyancy, ``arm.tip_force``, ``u`` and the efforts), the loaded problem is
 
     r(q; lambda) = K^{-1} (s_lambda(q, 0) + lambda u) = 0,
 
@@ -89,10 +92,25 @@ def _loaded(arm: Arm, lam):
     return eqx.tree_at(lambda a: (a.gravity, a.tip_force), arm, (lam * arm.gravity, lam * arm.tip_force))
 
 
+class _Load(eqx.Module):
+    """The applied load: a constant generalised force ``u`` plus, with an actuation, the
+    force ``B(q) a`` of constant efforts ``a`` (it depends on ``q``)."""
+
+    u: jax.Array
+    actuation: object = None
+    efforts: jax.Array | None = None
+
+    def force(self, arm, q):
+        if self.actuation is None:
+            return self.u
+        return self.u + self.actuation.forces(arm, q, self.efforts)
+
+
 def _residual(q, args):
-    """``r(q; lambda) = K^{-1} (s_lambda(q, 0) + lambda u)``, (6N,)."""
-    arm, u, lam = args
-    return (noncontrol_forces(_loaded(arm, lam), q, jnp.zeros_like(q)) + lam * u) / arm.stiffness
+    """``r(q; lambda) = K^{-1} (s_lambda(q, 0) + lambda u(q))``, (6N,)."""
+    arm, load, lam = args
+    return (noncontrol_forces(_loaded(arm, lam), q, jnp.zeros_like(q)) + lam * load.force(arm, q)) \
+        / arm.stiffness
 
 
 def _scales(arm: Arm):
@@ -107,10 +125,11 @@ def _newton_residual(y, args):
 
     Its Jacobian ``D^{-1} H D^{-1} / k``, ``H = -ds/dq``, is symmetric.
     """
-    arm, u, lam = args
+    arm, load, lam = args
     D, k = _scales(arm)
     q = y / D
-    return -(noncontrol_forces(_loaded(arm, lam), q, jnp.zeros_like(q)) + lam * u) / (D * k)
+    return -(noncontrol_forces(_loaded(arm, lam), q, jnp.zeros_like(q)) + lam * load.force(arm, q)) \
+        / (D * k)
 
 
 class _Options(eqx.Module):
@@ -140,7 +159,7 @@ def _search(inputs):
 
     Returns ``(q, _Search)``; ``q`` is the last converged iterate (at ``lambda = 1`` on success).
     """
-    arm, u, q0, opt = inputs
+    arm, load, q0, opt = inputs
     one = jnp.ones((), q0.dtype)
     D, _ = _scales(arm)
     if opt.stable:  # Cholesky: NaN (a failed solve) wherever H is not positive definite
@@ -156,7 +175,7 @@ def _search(inputs):
     def body(c):
         lam, y, step, attempts, accepted, smallest, iters = c
         target = jnp.minimum(lam + step, 1.0)
-        sol = optx.root_find(_newton_residual, newton, y, (arm, u, target), max_steps=opt.max_steps,
+        sol = optx.root_find(_newton_residual, newton, y, (arm, load, target), max_steps=opt.max_steps,
                              adjoint=optx.RecursiveCheckpointAdjoint(), throw=False, tags=tags)
         ok = (sol.result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(sol.value))
         return (jnp.where(ok, target, lam), jnp.where(ok, sol.value, y),
@@ -171,23 +190,23 @@ def _search(inputs):
 
 
 @eqx.filter_custom_jvp
-def _root(arm, u, q0, opt):
+def _root(arm, load, q0, opt):
     """:func:`_search`'s ``(q, record)``; derivatives by the implicit function theorem."""
-    return _search((arm, u, q0, opt))
+    return _search((arm, load, q0, opt))
 
 
 @_root.def_jvp
 def _root_jvp(primals, tangents):
-    """``q' = -(dr/dq)^{-1} (dr/d(arm, u) . (arm', u'))`` at the root (none from ``q0``)."""
-    arm, u, q0, opt = primals
+    """``q' = -(dr/dq)^{-1} (dr/d(arm, load) . (arm', load'))`` at the root (none from ``q0``)."""
+    arm, load, q0, opt = primals
     t_arm, t_u = tangents[:2]
-    q, search = _root(arm, u, q0, opt)
+    q, search = _root(arm, load, q0, opt)
     none = jax.tree.map(lambda _: None, search)
     one = jnp.ones((), q.dtype)
     if not jax.tree.leaves((t_arm, t_u)):  # only q0 has a tangent: the root does not move
         return (q, search), (None, none)
-    _, t_r = eqx.filter_jvp(lambda arm, u: _residual(q, (arm, u, one)), (arm, u), (t_arm, t_u))
-    dr_dq = jax.jacfwd(lambda y: _residual(y, (arm, u, one)))(q)
+    _, t_r = eqx.filter_jvp(lambda arm, load: _residual(q, (arm, load, one)), (arm, load), (t_arm, t_u))
+    dr_dq = jax.jacfwd(lambda y: _residual(y, (arm, load, one)))(q)
     t_q = -jnp.linalg.solve(dr_dq, t_r)  # an LU solve JAX transposes (no lineax check)
     return (q, search), (t_q, none)
 
@@ -195,13 +214,22 @@ def _root_jvp(primals, tangents):
 _equilibrium = eqx.filter_jit(_root)
 
 
-def _info(arm, u, q, search: _Search) -> EquilibriumInfo:
-    r = _residual(q, (arm, u, jnp.ones((), q.dtype)))
+def _info(arm, load, q, search: _Search) -> EquilibriumInfo:
+    r = _residual(q, (arm, load, jnp.ones((), q.dtype)))
     return EquilibriumInfo(residual=jnp.max(jnp.abs(r)), force_residual=jnp.max(jnp.abs(r * arm.stiffness)),
                            **vars(search))
 
 
 _info_jit = eqx.filter_jit(_info)
+
+
+def _check_actuation(actuation, arm):
+    from .actuation import Actuation  # soro_spt.actuation's inverse statics import this module
+
+    if not isinstance(actuation, Actuation):
+        raise ValueError(f"actuation must be a soro_spt.actuation.Actuation, got "
+                         f"{type(actuation).__name__}")
+    actuation.check(arm)
 
 
 def _known(x):
@@ -231,15 +259,20 @@ def _failure_message(info: EquilibriumInfo, opt: _Options) -> str:
             f"Raise max_load_steps or max_steps, lower min_load_step, or give a closer q0.")
 
 
-def equilibrium(arm: Arm, u=None, *, q0=None, rtol: float = 1e-10, atol: float = 1e-10,
+def equilibrium(arm: Arm, u=None, *, actuation=None, efforts=None, q0=None, rtol: float = 1e-10, atol: float = 1e-10,
                 max_steps: int = 40, max_load_steps: int = 64, min_load_step: float = 1e-4,
                 stable: bool = True, throw: bool = True, return_info: bool = False):
-    r"""Static equilibrium ``q`` (6N,) of ``s(q, 0) + u = 0`` (module docstring).
+    r"""Static equilibrium ``q`` (6N,) of ``s(q, 0) + u + B(q) a = 0`` (module docstring).
 
     **Arguments:**
 
     - ``arm``: the :class:`~soro_spt.Arm`; gravity/buoyancy and ``arm.tip_force`` are the loads.
     - ``u``: constant generalised force (6N,), default 0 (units of ``s``: N m and N).
+    - ``actuation``, ``efforts``: an :class:`~soro_spt.actuation.Actuation` and constant
+      efforts ``a`` (m,) (tensions in N, pressures in Pa), whose force ``B(q) a`` depends on
+      the shape; both or neither. The efforts are not clipped to the actuation's bounds
+      (an equilibrium of any efforts can be asked for); derivatives reach them and the
+      actuation's leaves (offsets, areas).
     - ``q0``: initial guess (6N,), default ``rest_strain(arm)``.
     - ``rtol``, ``atol``: a Newton solve stops when, in the scaled variables of the module
       docstring, the step ``|dy_i| < atol + rtol |y_i|`` and the residual ``|rho_i| < atol``
@@ -272,6 +305,12 @@ def equilibrium(arm: Arm, u=None, *, q0=None, rtol: float = 1e-10, atol: float =
     if not isinstance(arm, Arm):
         raise TypeError(f"arm must be a soro_spt.Arm, got {type(arm).__name__}")
     u = jnp.zeros(arm.dof) if u is None else check_strain(arm, u, "u")
+    if (actuation is None) != (efforts is None):
+        given = "actuation" if efforts is None else "efforts"
+        raise ValueError(f"equilibrium takes actuation and efforts together, got {given} only")
+    if actuation is not None:
+        _check_actuation(actuation, arm)
+        efforts = actuation.check_efforts(efforts, "efforts")
     q0 = rest_strain(arm) if q0 is None else check_strain(arm, q0, "q0")
     for name, value in (("u", u), ("q0", q0)):
         v = _known(value)
@@ -288,17 +327,18 @@ def equilibrium(arm: Arm, u=None, *, q0=None, rtol: float = 1e-10, atol: float =
     dtype = jnp.result_type(float)
     opt = _Options(float(rtol), float(atol), int(max_steps), stable,
                    jnp.asarray(max_load_steps, jnp.int32), jnp.asarray(min_load_step, dtype))
-    q, search = _equilibrium(arm, u.astype(dtype), q0.astype(dtype), opt)
+    load = _Load(u.astype(dtype), actuation, None if efforts is None else efforts.astype(dtype))
+    q, search = _equilibrium(arm, load, q0.astype(dtype), opt)
     converged = _known(search.converged)
     info = None
     if converged is not None:  # eager: the outcome is known here
         if return_info or (throw and not converged):
-            info = _info_jit(arm, u, q, search)
+            info = _info_jit(arm, load, q, search)
         if throw and not converged:
             raise EquilibriumError(_failure_message(info, opt))
     else:
         if return_info:
-            info = _info(arm, u, q, search)
+            info = _info(arm, load, q, search)
         if throw:
             q = eqx.error_if(q, jnp.logical_not(search.converged),
                              "soro_spt.equilibrium did not converge (Newton with load continuation); "

@@ -3,7 +3,8 @@ r"""The model evaluated at one state, lazily: what a controller (and the plant) 
 A :class:`ModelTerms` holds an :class:`~soro_spt.Arm` and a state ``(q, qd)`` and
 computes, on first request and once per trace, the quantities controllers use:
 ``(M, s)``, the mass matrix alone, the gravity/buoyancy/tip-load force, the
-accelerations under a given torque and the torque that gives given accelerations.
+accelerations under a given torque and the torque that gives given accelerations;
+with an :class:`~soro_spt.actuation.Actuation`, its lengths and matrix ``B(q)``.
 All of them come from one evaluation of the kinematics (the pieces' local
 kinematics and the chain of frames): the mass matrix, ``s`` and the recursion's
 quantities through its per-piece terms (:func:`~soro_spt.dynamics.piece_terms`),
@@ -27,15 +28,15 @@ __all__ = ["ModelTerms"]
 class ModelTerms:
     """``arm`` evaluated at ``(q, qd)``; every quantity computed at most once."""
 
-    def __init__(self, arm: Arm, q, qd):
-        self.arm, self.q, self.qd = arm, q, qd
+    def __init__(self, arm: Arm, q, qd, actuation=None):
+        self.arm, self.q, self.qd, self.actuation = arm, q, qd, actuation
         self._cache = {}
 
     def copy(self) -> "ModelTerms":
         """A copy that starts from what is computed so far and keeps what it computes
         to itself: for a ``lax.cond`` branch, whose traced values must not reach the
         caller through the shared cache."""
-        out = ModelTerms(self.arm, self.q, self.qd)
+        out = ModelTerms(self.arm, self.q, self.qd, self.actuation)
         out._cache = dict(self._cache)
         return out
 
@@ -81,6 +82,15 @@ class ModelTerms:
     def accelerations(self, u) -> jax.Array:
         """``qdd = M^{-1} (s + u)`` by the articulated-body recursion (no ``M``, no LAPACK)."""
         return accelerations_of(self.pieces(), u)
+
+    def actuator_paths(self) -> tuple[jax.Array, jax.Array]:
+        """``(l(q), B(q))``: the lengths (m,) and actuation matrix (6N, m) of the model's
+        actuators (:class:`~soro_spt.actuation.Actuation`; ``ValueError`` without one)."""
+        if self.actuation is None:
+            raise ValueError("these model terms have no actuation: the controller needs one "
+                             "(simulate(..., actuation=...))")
+        return self._get("actuator_paths",
+                         lambda: self.actuation.lengths_and_matrix(self.arm, self.q))
 
     def inverse_dynamics(self, qdd) -> jax.Array:
         """``u = M qdd - s`` by the recursion's two sums (no ``M``, no solve)."""

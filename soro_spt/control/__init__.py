@@ -13,12 +13,20 @@ r"""Strain-regulation controllers under one sampled-controller protocol.
   integral action that keeps the arm's elastic and viscous forces;
 - :mod:`~soro_spt.control.shaping`: the model terms its inertia-shaped gains come from;
 - :mod:`~soro_spt.control.scheduled`: :class:`ScheduledStrainRegulator`, the same law
-  along a ramp to the set point, its stiffness scheduled on the ramp's inertia.
+  along a ramp to the set point, its stiffness scheduled on the ramp's inertia;
+- :mod:`~soro_spt.control.actuator_pid`: :class:`ActuatorPID`, :class:`EnergyShaping`:
+  laws that command a few bounded actuators (tendons, chambers) in their own coordinates;
+- :mod:`~soro_spt.control.allocation`: :class:`Allocated`, a full-force law's command
+  mapped to the actuators' efforts.
 
 Gains are array leaves (``jax.vmap``/``jax.grad`` reach them); build batches with
 ``eqx.filter_vmap`` over the constructors. Derivations: docs/controllers.md.
 """
 
+from .actuator_pid import ActuatorHeld as ActuatorHeld
+from .actuator_pid import ActuatorPID as ActuatorPID
+from .actuator_pid import EnergyShaping as EnergyShaping
+from .allocation import Allocated as Allocated
 from .backstepping import FastBackstepping as FastBackstepping
 from .backstepping import SlowBackstepping as SlowBackstepping
 from .backstepping import backstepping_acceleration as backstepping_acceleration

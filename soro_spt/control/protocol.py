@@ -24,6 +24,12 @@ calls, at two rates (a fast period ``h_f`` and a slow period ``h_s = m h_f``):
   sample (Lyapunov functions, time scales; default none);
 - ``check(arm)``: ``ValueError`` unless the controller fits the arm.
 
+What the law returns is declared by the class attribute ``commands``: ``"force"``
+(default), a generalised force ``u`` (6N,) on every strain, or ``"efforts"``, the
+efforts ``a`` (m,) of the arm's actuators; ``terms.actuation`` is then the
+controller's model of them (:class:`~soro_spt.actuation.Actuation`) and
+``terms.actuator_paths()`` their lengths and matrix ``B(q)`` at the sample.
+
 ``terms`` is a :class:`~soro_spt.terms.ModelTerms`: the controller's own model of the
 arm evaluated at the state it sampled. ``ref = (q^d, qd^d, qdd^d)`` is the reference
 at the sample time.
@@ -54,6 +60,11 @@ class Controller(eqx.Module):
     #: at the same instant (formed before its branch, at every fast sample).
     slow_terms: ClassVar[tuple[str, ...]] = ()
 
+    #: What :meth:`torque` / :meth:`held_torque` return: ``"force"``, a generalised force
+    #: (6N,) on every strain (full actuation), or ``"efforts"``, the efforts (m,) of the
+    #: actuators in ``terms.actuation`` (:mod:`soro_spt.actuation`).
+    commands: ClassVar[str] = "force"
+
     @property
     def has_slow_layer(self) -> bool:
         """Whether :meth:`sample_slow` does anything (it is overridden)."""
@@ -62,6 +73,10 @@ class Controller(eqx.Module):
     @abc.abstractmethod
     def check(self, arm) -> None:
         """``ValueError`` unless the controller's gains and topology fit ``arm``."""
+
+    def check_actuation(self, actuation) -> None:
+        """``ValueError`` unless the controller fits the actuators it commands (only
+        called for ``commands = "efforts"``; default: nothing to check)."""
 
     @abc.abstractmethod
     def init(self, terms, t, q, qd, ref):

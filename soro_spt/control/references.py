@@ -35,6 +35,29 @@ class SetPoint(eqx.Module):
             raise ValueError(f"SetPoint.uniform: strain must have shape (6,), got {strain.shape}")
         return cls(jnp.tile(strain, num_pieces))
 
+    @classmethod
+    def from_efforts(cls, arm: Arm, actuation, efforts, **equilibrium_options) -> "SetPoint":
+        """The equilibrium of constant ``efforts`` of ``actuation`` on ``arm``: a target the
+        actuators can hold (:func:`~soro_spt.equilibrium`; options passed on)."""
+        from ..statics import equilibrium
+
+        return cls(equilibrium(arm, actuation=actuation, efforts=efforts, **equilibrium_options))
+
+    @classmethod
+    def from_tip(cls, arm: Arm, actuation, tip, *, tol: float = 1e-6, **options) -> "SetPoint":
+        """The equilibrium of the admissible efforts that put the tip at ``tip`` (3,), base
+        frame (:func:`~soro_spt.actuation.efforts_for_tip`; options passed on).
+        ``ValueError`` when the tip reached misses ``tip`` by more than ``tol`` (m): the
+        target is out of the actuators' reach; the message gives the distance reached."""
+        from ..actuation import efforts_for_tip
+
+        found = efforts_for_tip(arm, actuation, tip, **options)
+        if not found.tip_error <= tol:
+            raise ValueError(f"tip must be reachable by the actuation's admissible efforts: the "
+                             f"closest tip found is {found.tip_error:.3e} m from "
+                             f"{jnp.asarray(tip).tolist()} (tol={tol:g} m)")
+        return cls(found.q)
+
     def __call__(self, t):
         z = jnp.zeros_like(self.q)
         return self.q, z, z

@@ -50,7 +50,7 @@ from ..control.references import check_reference
 from ..precision import warn_if_float32
 from ._closed_loop import run
 from ._stiff import ViscoelasticSplit
-from ._settings import Noise, check_model, check_u_max, initial_state, settings
+from ._settings import Noise, check_drive, check_model, initial_state, settings
 from ._solution import (
     MAX_STEPS,
     NONFINITE,
@@ -92,7 +92,8 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
              hold: str = "acceleration", model: Arm | None = None, solver=None,
              rtol: float = 1e-6, atol: float = 1e-8, max_steps: int = 4096, u_max=None,
              noise: Noise | None = None, delay: float = 0.0, throw: bool = True, q0=None,
-             qd0=None, held0=None, differentiation: str | None = None) -> Solution:
+             qd0=None, held0=None, differentiation: str | None = None, actuation=None,
+             model_actuation=None) -> Solution:
     r"""Run ``controller`` on ``arm`` from ``t = 0`` to ``t1`` (module docstring).
 
     **Arguments:**
@@ -122,6 +123,15 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
       stiff loop the error control of the solution alone lets steps through at which the
       sensitivities grow without bound, and the derivative is wrong while the solution
       is right. Static. docs/tuning.md, "Gradients you can trust".
+    - ``actuation``: the plant's actuators (:class:`~soro_spt.actuation.Actuation`):
+      the controller then writes their efforts ``a`` (m,) (a controller with
+      ``commands = "efforts"``, e.g. :class:`~soro_spt.control.ActuatorPID`, or a
+      full-force law through :class:`~soro_spt.control.Allocated`), held between samples
+      (``hold="torque"``), clipped to the actuation's bounds, and the plant feels
+      ``B(q) a`` at its current shape; ``Solution.u`` holds the efforts written and
+      ``Solution.records`` how many were clipped (``clipped_efforts``) and by how much
+      (``clip``) at each sample. ``model_actuation``: the controller's model of the
+      actuators (offsets, areas; default ``actuation``). docs/actuation.md.
 
     **Returns:** a :class:`Solution` on the fast grid.
     """
@@ -140,11 +150,11 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
                          f"and coupling (e.g. SPTController), got {type(controller).__name__}")
     check_reference(arm, reference)
     check_model(arm, model)
-    u_max = check_u_max(arm, u_max)
+    drive, model_actuation = check_drive(arm, controller, cfg, u_max, actuation, model_actuation)
     if noise is not None and not isinstance(noise, Noise):
         raise TypeError(f"noise must be a soro_spt.Noise or None, got {type(noise).__name__}")
     q0, qd0 = initial_state(arm, q0, qd0)
-    inputs = (arm, model, controller, reference, q0, qd0, held0, u_max, noise)
+    inputs = (arm, model, controller, reference, q0, qd0, held0, drive, model_actuation, noise)
     if cfg.differentiation is None:
         inputs = eqxi.nondifferentiable(inputs, msg=NOT_DIFFERENTIATED)
     # h_fast traced: runs that differ only in it share one program.

@@ -17,18 +17,20 @@ from ._solution import NONFINITE, SUCCESS, Failure, Solution
 __all__ = ["run"]
 
 
-def _plant_args(arm, model, controller, held, u, u_max, torque_hold):
+def _plant_args(arm, model, controller, held, u, drive, torque_hold):
     if torque_hold:
-        return dict(arm=arm, u=u)
-    return dict(arm=arm, model=model, controller=controller, held=held, u_max=u_max)
+        return dict(arm=arm, u=u, drive=drive)
+    return dict(arm=arm, model=model, controller=controller, held=held, drive=drive)
 
 
 @eqx.filter_jit
-def run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, h,
+def run(arm, model, controller, reference, q0, qd0, held0, drive, model_actuation, noise, h,
         cfg: Settings) -> Solution:
     """Simulate ``cfg.num_fast`` fast periods of ``h`` seconds (a traced scalar) from
     ``(q0, qd0)`` and the controller's ``held0`` (``None``: ``controller.init``);
-    arguments checked."""
+    ``drive`` (:mod:`soro_spt.simulate._drive`) turns the written command into the
+    plant's force; ``model_actuation`` is the controller's model of the actuators
+    (``None``: none). Arguments checked."""
     m = cfg.slow_every
     ctrl_arm = arm if model is None else model
     torque_hold = cfg.hold == "torque"
@@ -45,7 +47,7 @@ def run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, h,
     def point(k, y, past):
         t = k * h
         measured, past = sensor.read(k, y, past)
-        return Sample(ctrl_arm, t, measured, reference(t)), past
+        return Sample(ctrl_arm, t, measured, reference(t), model_actuation), past
 
     cap = cfg.stability_cap
 
@@ -56,10 +58,11 @@ def run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, h,
         if not decomposed:  # the slow layer first, when its rate ticks
             held = sample_slow_if(controller, at, held, j == 0)
         held = sample(controller, at, held, "fast")
-        u = output(controller, at, held, torque_hold, u_max)
-        records = controller.diagnostics(at.terms, at.q, at.qd, at.ref, held)
+        command, u = output(controller, at, held, torque_hold, drive)
+        records = dict(controller.diagnostics(at.terms, at.q, at.qd, at.ref, held),
+                       **drive.records(command, u))
         fail = fail.record(jnp.where(all_finite(u), SUCCESS, NONFINITE), at.t, *y)
-        args = _plant_args(arm, model, controller, held, u, u_max, torque_hold)
+        args = _plant_args(arm, model, controller, held, u, drive, torque_hold)
         if decomposed:
             (q_f, q_s), (qd_f, qd_s) = split(part, y[0]), split(part, y[1])
             args.update(frozen=(q_s, qd_s), coupling=controller.coupling(held)[0])
@@ -68,7 +71,8 @@ def run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, h,
                 first=first)
             y1 = (merge(part, q_f, q_s), merge(part, qd_f, qd_s))
         else:
-            f0 = (y[1], at.terms.accelerations(u)) if share_first_stage else None
+            f0 = ((y[1], at.terms.accelerations(drive.force(arm, y[0], u)))
+                  if share_first_stage else None)
             y1, steps, acc, code, probe = advance(full_field, y, at.t, h, args, dt,
                                                   fail.failed, cfg, f0=f0, probe=probe,
                                                   first=first)
@@ -82,12 +86,12 @@ def run(arm, model, controller, reference, q0, qd0, held0, u_max, noise, h,
             at, _ = point(k * m, y, past)  # the same reading as the first fast sample's
             held = sample(controller, at, held, "slow")
             held_tick = sample(controller, at, held, "fast")
-            u_tick = output(controller, at, held_tick, torque_hold, u_max)
+            u_tick = output(controller, at, held_tick, torque_hold, drive)[1]
         (y1, held, past, dt, probe, fail), out = jax.lax.scan(
             lambda c, j: fast_period(c, j, k), (y, held, past, dt, probe, fail), jnp.arange(m))
         if decomposed:
             (q_f, q_s), (qd_f, qd_s) = split(part, y[0]), split(part, y[1])
-            args = _plant_args(arm, model, controller, held_tick, u_tick, u_max, torque_hold)
+            args = _plant_args(arm, model, controller, held_tick, u_tick, drive, torque_hold)
             args.update(frozen=(q_f, qd_f), coupling=controller.coupling(held_tick)[1])
             (q_s, qd_s), steps, acc, code, probe_slow = advance(
                 slow_row, (q_s, qd_s), at.t, m * h, args, dt_slow, fail.failed, cfg,

@@ -1,37 +1,33 @@
 r"""The plant's vector fields: the full PCS dynamics, and one block row of the paper's
 decomposed scheme (either subsystem, the other frozen).
 
-The generalised force is either held (``args["u"]``, ``hold="torque"``) or the
-controller's law re-formed at the current state from its own model
-(``args["controller"]``, ``args["held"]``, ``args["model"]``; ``hold="acceleration"``),
-saturated at ``args["u_max"]``. Everything traced travels in ``args`` (diffrax
+The command is either held (``args["u"]``, ``hold="torque"``) or the controller's law
+re-formed at the current state from its own model (``args["controller"]``,
+``args["held"]``, ``args["model"]``; ``hold="acceleration"``), limited by the drive
+(``args["drive"]``, :mod:`soro_spt.simulate._drive`), which also turns it into the
+generalised force at the plant's state (the command itself, or ``B(q) a`` of the
+actuators' efforts). Everything traced travels in ``args`` (diffrax
 differentiates through it); the fields close over static choices only.
 """
 
 from __future__ import annotations
 
-import jax.numpy as jnp
-
 from ..dynamics import solve_mass
 from ..partition import blocks, merge, split
 from ..terms import ModelTerms
 
-__all__ = ["saturate", "force", "full_field", "block_row_field"]
-
-
-def saturate(u, u_max):
-    """``clip(u, -u_max, u_max)`` (``u_max`` ``None``: no limit)."""
-    return u if u_max is None else jnp.clip(u, -u_max, u_max)
+__all__ = ["force", "full_field", "block_row_field"]
 
 
 def force(plant: ModelTerms, args):
     """The generalised force acting on the plant at the state of ``plant``."""
+    drive = args["drive"]
     if "u" in args:
-        return args["u"]
+        return drive.force(plant.arm, plant.q, args["u"])
     model = args["model"]
     terms = plant if model is None else ModelTerms(model, plant.q, plant.qd)
     u = args["controller"].torque(terms, plant.q, plant.qd, args["held"])
-    return saturate(u, args["u_max"])
+    return drive.force(plant.arm, plant.q, drive.limit(u))
 
 
 def full_field(t, y, args):

@@ -14,7 +14,6 @@ import jax
 import jax.numpy as jnp
 
 from ..terms import ModelTerms
-from ._plant import saturate
 
 __all__ = ["Sensor", "Sample", "sample", "sample_slow_if", "output"]
 
@@ -44,10 +43,10 @@ class Sensor:
 class Sample:
     """One sample instant: the controller's model terms at what it measured."""
 
-    def __init__(self, model, t, measured, ref):
+    def __init__(self, model, t, measured, ref, actuation=None):
         self.t, self.ref = t, ref
         self.q, self.qd = measured
-        self.terms = ModelTerms(model, self.q, self.qd)
+        self.terms = ModelTerms(model, self.q, self.qd, actuation)
 
     def args(self):
         return self.terms, self.t, self.q, self.qd, self.ref
@@ -78,7 +77,10 @@ def sample_slow_if(controller, point: Sample, held, tick):
     return jax.lax.cond(tick, lambda h: sample(controller, inside, h, "slow"), lambda h: h, held)
 
 
-def output(controller, point: Sample, held, torque_hold: bool, u_max):
-    """The force at the sample: held (``hold="torque"``) or re-formed at its start."""
+def output(controller, point: Sample, held, torque_hold: bool, drive):
+    """``(command, written)`` at the sample: the controller's command (held with
+    ``hold="torque"``, else re-formed at the period's start) and what the drive makes
+    of it (saturated, or clipped to the actuators' bounds)."""
     law = controller.held_torque if torque_hold else controller.torque
-    return saturate(law(point.terms, point.q, point.qd, held), u_max)
+    command = law(point.terms, point.q, point.qd, held)
+    return command, drive.limit(command)

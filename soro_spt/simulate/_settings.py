@@ -14,6 +14,7 @@ from ..arm import Arm, as_float_array, concrete, rest_strain
 from ._stiff import Unsplit, ViscoelasticSplit, as_integrator
 
 __all__ = ["Settings", "Noise", "settings", "initial_state", "check_model", "check_u_max",
+           "check_drive",
            "PLANTS", "HOLDS", "DIFFERENTIATION"]
 
 PLANTS = ("full", "decomposed")
@@ -188,3 +189,47 @@ def check_u_max(arm: Arm, u_max):
     if v is not None and (np.any(np.isnan(v)) or np.any(v <= 0)):
         raise ValueError(f"u_max must be > 0 (per generalised force), got {v.tolist()}")
     return jnp.broadcast_to(u, (arm.dof,))
+
+
+def check_drive(arm: Arm, controller, cfg: Settings, u_max, actuation, model_actuation):
+    """``(drive, model_actuation)`` for a run (:mod:`soro_spt.simulate._drive`): what the
+    controller's command drives. ``ValueError`` where the controller, the hold and the
+    actuators do not fit together."""
+    from ..actuation import Actuation
+    from ._drive import ActuatorDrive, ForceDrive
+
+    commands = getattr(controller, "commands", "force")
+    name = type(controller).__name__
+    if actuation is None:
+        if model_actuation is not None:
+            raise ValueError("model_actuation needs actuation (the plant's actuators), got "
+                             "model_actuation only")
+        if commands == "efforts":
+            raise ValueError(f"{name} commands actuator efforts: pass actuation= (a "
+                             f"soro_spt.actuation.Actuation, e.g. from tendon_arm())")
+        return ForceDrive(check_u_max(arm, u_max)), None
+    if not isinstance(actuation, Actuation):
+        raise ValueError(f"actuation must be a soro_spt.actuation.Actuation or None, got "
+                         f"{type(actuation).__name__}")
+    actuation.check(arm)
+    if commands != "efforts":
+        raise ValueError(f"{name} commands a generalised force on every strain (full "
+                         f"actuation), which the actuation's {actuation.size} efforts cannot "
+                         f"produce: wrap it, Allocated({name}(...)), to map its command to "
+                         f"efforts, or use an actuator law (ActuatorPID, EnergyShaping)")
+    if cfg.hold != "torque":
+        raise ValueError(f"actuation needs hold='torque' (the efforts are written at each fast "
+                         f"sample and held), got hold={cfg.hold!r}")
+    if u_max is not None:
+        raise ValueError("u_max does not apply with an actuation: the efforts are bounded by "
+                         "Actuation(lower=, upper=)")
+    if model_actuation is None:
+        model_actuation = actuation
+    elif not isinstance(model_actuation, Actuation) or model_actuation.size != actuation.size:
+        got = (f"{model_actuation.size} efforts" if isinstance(model_actuation, Actuation)
+               else type(model_actuation).__name__)
+        raise ValueError(f"model_actuation must be an Actuation with the plant's "
+                         f"{actuation.size} efforts, got {got}")
+    model_actuation.check(arm)
+    controller.check_actuation(model_actuation)
+    return ActuatorDrive(actuation), model_actuation

@@ -1,0 +1,245 @@
+"""Tendons and chambers: their geometry, statics and the closed loop with few bounded efforts.
+
+Physics checks: the exact arc of one tendon at every N; ``B = c (dl/dq)^T`` against
+``jax.jacfwd`` of the lengths; conservation of ``KE + PE + sum T l`` with constant
+tensions and no dissipation; inverse statics recovering known efforts; the implicit
+derivative of the actuated equilibrium against central differences; the energy of
+:class:`EnergyShaping` not increasing along a sampled loop.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import soro_spt as ss
+from soro_spt.actuation import Actuation, Chamber, Tendon, bounded_lstsq, efforts_for_shape
+from soro_spt.control import Controller
+
+
+def _unloaded(n):
+    return ss.dcm_arm(n, tip_force=(0.0, 0.0, 0.0), fluid_density=0.0)
+
+
+@pytest.mark.parametrize("n", [1, 3, 6])
+def test_one_tendon_gives_the_exact_arc_at_every_n(n):
+    arm = _unloaded(n)
+    T, d = 2.0, np.array([0.03, -0.05])
+    q = ss.equilibrium(arm, actuation=Actuation([Tendon(d)]), efforts=jnp.array([T]))
+    EJ, EA = float(arm.young * arm.second_moment), float(arm.young * arm.area)
+    expected = np.array([0.0, -T * d[1] / EJ, T * d[0] / EJ, 1 - T / EA, 0.0, 0.0])
+    np.testing.assert_allclose(np.asarray(q).reshape(n, 6), np.tile(expected, (n, 1)),
+                               rtol=1e-12, atol=1e-14)
+    # the tip of the arc: a tendon at +y bends the arm toward +y, one at -z toward -z
+    tip = np.asarray(ss.tip_pose(arm, q)[:3, 3])
+    assert tip[1] > 0 and tip[2] < 0
+
+
+def test_chamber_bends_away_and_stretches():
+    arm = _unloaded(2)
+    p, A, d = 2e3, 1e-3, np.array([0.05, 0.0])
+    q = ss.equilibrium(arm, actuation=Actuation([Chamber(d, A)]), efforts=jnp.array([p]))
+    EJ, EA = float(arm.young * arm.second_moment), float(arm.young * arm.area)
+    xi = np.asarray(q).reshape(2, 6)
+    np.testing.assert_allclose(xi[:, 2], -p * A * d[0] / EJ, rtol=1e-12)
+    np.testing.assert_allclose(xi[:, 3], 1 + p * A / EA, rtol=1e-12)
+    assert float(ss.tip_pose(arm, q)[1, 3]) < 0
+
+
+def _mixed_actuation():
+    converging = np.array([[[0.05, 0.0], [0.03, 0.01]], [[0.03, 0.01], [0.02, 0.02]]])
+    return Actuation([
+        Tendon((0.04, 0.02)),
+        Tendon([[0.0, 0.06], [0.01, 0.05]], pieces=(0, 1)),
+        Tendon(converging, pieces=(1, 2)),
+        Chamber((-0.05, 0.0), 2e-3, pieces=(2, 2)),
+    ])
+
+
+def test_matrix_is_the_scaled_length_gradient():
+    arm = ss.paper_arm(3)
+    act = _mixed_actuation()
+    q = ss.rest_strain(arm) + 0.3 * jax.random.normal(jax.random.PRNGKey(3), (arm.dof,))
+    J = jax.jacfwd(lambda q: act.lengths(arm, q))(q)
+    B = act.matrix(arm, q)
+    scale = np.array([-1.0, -1.0, -1.0, 2e-3])
+    np.testing.assert_allclose(np.asarray(B), np.asarray(J).T * scale, rtol=1e-12, atol=1e-15)
+    # zero outside each span
+    assert np.all(np.asarray(B)[12:, 1] == 0) and np.all(np.asarray(B)[:6, 2] == 0)
+    # lengths at the straight rod: the span's length, plus the converging path's slope
+    l0 = np.asarray(act.lengths(arm, ss.rest_strain(arm)))
+    L = float(arm.lengths[0])
+    slope = np.hypot(0.02, 0.01) / L, np.hypot(0.01, 0.01) / L
+    expected2 = L * (np.sqrt(1 + slope[0] ** 2) + np.sqrt(1 + slope[1] ** 2))
+    np.testing.assert_allclose(l0, [3 * L, 2 * L, expected2, L], rtol=1e-12)
+
+
+class _ConstantEfforts(Controller):
+    """Writes the same efforts at every sample (a test plant input)."""
+
+    efforts: jax.Array
+    commands = "efforts"
+
+    def check(self, arm):
+        pass
+
+    def init(self, terms, t, q, qd, ref):
+        return None
+
+    def sample_fast(self, terms, t, q, qd, ref, held):
+        return None
+
+    def torque(self, terms, q, qd, held):
+        return self.efforts
+
+
+def test_energy_with_constant_tensions_is_conserved():
+    arm = ss.dcm_arm(3, viscosity=0.0, fluid_density=0.0, drag_normal=0.0,
+                     gravity=(0.0, -9.81, 0.0))
+    act = Actuation([Tendon((0.05, 0.0)), Tendon((0.0, -0.04), pieces=(0, 1))])
+    a = jnp.array([3.0, 2.0])
+    ref = ss.SetPoint(ss.rest_strain(arm))
+    sol = ss.simulate(arm, _ConstantEfforts(a), ref, t1=0.5, h_fast=0.05, slow_every=1,
+                      hold="torque", actuation=act, rtol=1e-10, atol=1e-12, max_steps=20000)
+    total = np.array([float(ss.energy(arm, q, qd) + act.potential(arm, q, a))
+                      for q, qd in zip(sol.q[::2], sol.qd[::2])])
+    kinetic = np.array([float(ss.kinetic_energy(arm, q, qd)) for q, qd in zip(sol.q, sol.qd)])
+    assert kinetic.max() > 1e-3  # it moves
+    assert np.ptp(total) < 1e-7 * kinetic.max()
+
+
+def test_efforts_for_shape_recovers_known_efforts():
+    arm, act = ss.tendon_arm(4)
+    a = jnp.array([12.0, 30.0, 0.0, 5.0, 20.0, 3.0, 0.0, 9.0])
+    q = ss.equilibrium(arm, actuation=act, efforts=a)
+    B = np.asarray(act.matrix(arm, q))
+    assert np.linalg.matrix_rank(B) == act.size
+    found = efforts_for_shape(arm, act, q)
+    np.testing.assert_allclose(np.asarray(found.efforts), np.asarray(a), rtol=0,
+                               atol=1e-8 * float(jnp.max(a)))
+    assert float(found.residual) < 1e-10
+    # a shape no tension can hold (twisted): the residual says how much is missing
+    twisted = q.at[0].add(0.5)
+    miss = efforts_for_shape(arm, act, twisted)
+    assert float(miss.residual) > 0.1
+    assert np.all(np.asarray(miss.efforts) >= 0)
+
+
+def test_bounded_lstsq_matches_an_active_set_enumeration():
+    rng = np.random.default_rng(0)
+    A, b = rng.normal(size=(9, 4)), rng.normal(size=9)
+    lo, hi = np.array([0.0, -0.1, 0.0, -np.inf]), np.array([np.inf, 0.1, 0.2, np.inf])
+    fit = bounded_lstsq(jnp.asarray(A), jnp.asarray(b), jnp.asarray(lo), jnp.asarray(hi))
+    # brute force: every assignment of each variable to free / lower / upper
+    best = np.inf
+    import itertools
+    for states in itertools.product(range(3), repeat=4):
+        fixed = {i: (lo[i] if s == 1 else hi[i]) for i, s in enumerate(states) if s}
+        if any(not np.isfinite(v) for v in fixed.values()):
+            continue
+        x = np.zeros(4)
+        for i, v in fixed.items():
+            x[i] = v
+        free = [i for i in range(4) if i not in fixed]
+        if free:
+            x[free] = np.linalg.lstsq(A[:, free], b - A @ x, rcond=None)[0]
+        if np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12):
+            best = min(best, float(np.sum((A @ x - b) ** 2)))
+    cost = float(np.sum(np.asarray(fit.residual) ** 2))
+    assert cost == pytest.approx(best, rel=1e-12)
+
+
+def test_actuated_equilibrium_derivative_matches_differences():
+    arm, act = ss.tendon_arm(2, sections=1, per_section=3)
+    a = jnp.array([20.0, 10.0, 5.0])
+    direction = jnp.array([1.0, -2.0, 0.5])
+    f = lambda s: ss.equilibrium(arm, actuation=act, efforts=a + s * direction)  # noqa: E731
+    _, tangent = jax.jvp(f, (0.0,), (1.0,))
+    h = 1e-4
+    difference = (f(h) - f(-h)) / (2 * h)
+    np.testing.assert_allclose(np.asarray(tangent), np.asarray(difference), rtol=1e-6,
+                               atol=1e-9)
+    # and in the routing offset
+    g = lambda s: ss.equilibrium(  # noqa: E731
+        arm, actuation=eqx.tree_at(lambda x: x.actuators[0].offset, act,
+                                   act.actuators[0].offset * (1 + s)), efforts=a)
+    _, tangent = jax.jvp(g, (0.0,), (1.0,))
+    np.testing.assert_allclose(np.asarray(tangent), np.asarray((g(h) - g(-h)) / (2 * h)),
+                               rtol=1e-6, atol=1e-9)
+
+
+def test_energy_shaping_energy_decreases_along_the_sampled_loop():
+    arm, act = ss.tendon_arm(3, sections=1, per_section=4)
+    target = ss.SetPoint.from_efforts(arm, act, jnp.array([40.0, 15.0, 10.0, 25.0]))
+    q0 = ss.equilibrium(arm)
+    sol = ss.simulate(arm, ss.EnergyShaping(kp=1000.0, kd=100.0), target, t1=3.0, h_fast=0.01,
+                      slow_every=10, hold="torque", actuation=act, q0=q0)
+    V = np.asarray(sol.records["V"])
+    assert np.all(np.asarray(sol.records["clipped_efforts"]) == 0)  # the argument's premise
+    assert V[-1] < V[0] - 1.0
+    # held efforts: V may rise by the zero-order hold's error only
+    assert np.max(np.diff(V)) < 1e-6 * (V[0] - V[-1])
+    e0, e1 = (np.max(np.abs(np.asarray(sol.q[k]) - np.asarray(target.q))) for k in (0, -1))
+    assert e1 < 0.25 * e0
+
+
+def test_allocation_reproduces_a_producible_command():
+    arm, act = ss.tendon_arm(2, sections=1, per_section=3)
+    q = ss.rest_strain(arm) + 0.05
+    a0 = jnp.array([3.0, 0.0, 7.0])
+    u = act.forces(arm, q, a0)
+    terms = ss.ModelTerms(arm, q, jnp.zeros_like(q), act)
+    a, missing = ss.Allocated(ss.PDController(1.0, 1.0)).allocate(terms, u)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(a0), atol=1e-9)
+    assert float(missing) < 1e-10
+    # tendons only compress the arm: a pure stretch command gets no tension and is missed
+    stretch = jnp.zeros_like(q).at[3::6].set(10.0)
+    a, missing = ss.Allocated(ss.PDController(1.0, 1.0)).allocate(terms, stretch)
+    np.testing.assert_allclose(np.asarray(a), 0.0, atol=1e-9)
+    assert float(missing) == pytest.approx(1.0, abs=1e-9)
+
+
+# ---- bad input: clear errors before anything compiles
+
+
+def test_bad_routing_and_bounds_are_refused():
+    with pytest.raises(ValueError, match="Tendon.offset must be finite"):
+        Tendon((np.nan, 0.0))
+    with pytest.raises(ValueError, match="Tendon.offset must have shape"):
+        Tendon((0.1, 0.0, 0.0))
+    with pytest.raises(ValueError, match="first <= last"):
+        Tendon((0.1, 0.0), pieces=(3, 1))
+    with pytest.raises(ValueError, match="Chamber.area must be > 0"):
+        Chamber((0.1, 0.0), -1.0)
+    with pytest.raises(ValueError, match="Chamber.area must be finite"):
+        Chamber((0.1, 0.0), np.inf)
+    with pytest.raises(ValueError, match=r"lower must be <= upper.*lower\[1\]=5 > upper\[1\]=2"):
+        Actuation([Tendon((0.1, 0.0)), Tendon((0.0, 0.1))], lower=[0, 5], upper=[1, 2])
+    arm = ss.paper_arm(3)
+    with pytest.raises(ValueError, match="runs outside the arm"):
+        ss.equilibrium(arm, actuation=Actuation([Tendon((0.1, 0.0), pieces=(0, 3))]),
+                       efforts=jnp.ones(1))
+    with pytest.raises(ValueError, match=r"efforts must have shape \(1,\)"):
+        ss.equilibrium(arm, actuation=Actuation([Tendon((0.1, 0.0))]), efforts=jnp.ones(2))
+    with pytest.raises(ValueError, match="actuation and efforts together"):
+        ss.equilibrium(arm, efforts=jnp.ones(2))
+
+
+def test_controllers_and_actuation_must_fit():
+    arm, act = ss.tendon_arm(2, sections=1, per_section=3)
+    ref = ss.SetPoint(ss.rest_strain(arm))
+    with pytest.raises(ValueError, match=r"full actuation.*Allocated\(PDController"):
+        ss.simulate(arm, ss.PDController(1.0, 1.0), ref, t1=0.1, hold="torque", actuation=act)
+    with pytest.raises(ValueError, match="hold='torque'"):
+        ss.simulate(arm, ss.ActuatorPID(kp=1.0, kd=1.0), ref, t1=0.1, actuation=act)
+    with pytest.raises(ValueError, match="commands actuator efforts: pass actuation="):
+        ss.simulate(arm, ss.ActuatorPID(kp=1.0, kd=1.0), ref, t1=0.1, hold="torque")
+    with pytest.raises(ValueError, match="ActuatorPID.kp has 2 gains, the actuation 3"):
+        ss.simulate(arm, ss.ActuatorPID(kp=[1.0, 2.0], kd=1.0), ref, t1=0.1, hold="torque",
+                    actuation=act)
+    with pytest.raises(ValueError, match="ActuatorPID.kd must be finite and >= 0"):
+        ss.ActuatorPID(kp=1.0, kd=-1.0)
+    with pytest.raises(ValueError, match="u_max does not apply"):
+        ss.simulate(arm, ss.ActuatorPID(kp=1.0, kd=1.0), ref, t1=0.1, hold="torque",
+                    actuation=act, u_max=10.0)
