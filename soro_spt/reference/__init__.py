@@ -3,10 +3,18 @@
 - :mod:`soro_spt.reference.matrix_form`: the model's integrals with full Jacobians
   (``dynamics_terms``: ``M, C1, C2, D, K, Y, Q_g, Q_tip, s``);
 - :mod:`soro_spt.reference.lagrangian`: an independent Lagrangian derivation
-  (matrix exponentials, autodiff energies), sharing no code with the library.
+  (matrix exponentials, autodiff energies), sharing no code with the library;
+- :mod:`soro_spt.reference.tendon_rod`: the continuum Cosserat rod with tendons
+  (Rucker & Webster, IEEE T-RO 2011), statics by multiple shooting, for the PCS
+  tendon statics' convergence (``tendon_rod_statics``, ``Tendon``, ``sample``,
+  ``strains_at``).
 """
 
 from . import lagrangian as lagrangian
 from . import matrix_form as matrix_form
 from .matrix_form import DynamicsTerms as DynamicsTerms
 from .matrix_form import dynamics_terms as dynamics_terms
+from . import tendon_rod as tendon_rod
+from .tendon_rod import Tendon as Tendon
+from .tendon_rod import TendonRodSolution as TendonRodSolution
+from .tendon_rod import tendon_rod_statics as tendon_rod_statics
