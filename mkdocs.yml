@@ -58,6 +58,7 @@ nav:
   - Reference:
       - The model: model.md
       - Control laws: controllers.md
+      - Actuators (tendons, chambers): actuation.md
       - Which controller when: which_controller.md
       - Table 1: table1.md
       - Sampled-data stability: sampled_data.md
@@ -72,6 +73,7 @@ nav:
       - Arm: api/arm.md
       - Dynamics, statics: api/dynamics.md
       - Partition: api/partition.md
+      - Actuation: api/actuation.md
       - Controllers: api/control.md
       - Simulation: api/simulate.md
       - Measures: api/measures.md

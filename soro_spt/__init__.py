@@ -39,6 +39,7 @@ from .control import PDController as PDController
 from .control import ComputedTorqueController as ComputedTorqueController
 from .control import RobustStrainRegulator as RobustStrainRegulator
 from .control import ScheduledStrainRegulator as ScheduledStrainRegulator
+from .control import ActuatorLQR as ActuatorLQR
 from .control import ActuatorPID as ActuatorPID
 from .control import Allocated as Allocated
 from .control import EnergyShaping as EnergyShaping

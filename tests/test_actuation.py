@@ -243,3 +243,66 @@ def test_controllers_and_actuation_must_fit():
     with pytest.raises(ValueError, match="u_max does not apply"):
         ss.simulate(arm, ss.ActuatorPID(kp=1.0, kd=1.0), ref, t1=0.1, hold="torque",
                     actuation=act, u_max=10.0)
+
+
+@pytest.mark.slow
+def test_tendon_statics_converge_to_the_continuum_rod():
+    """With weight, tip load and a tendon ending mid-arm, the PCS equilibrium's tip
+    converges at O(1/N^2) to the continuum Cosserat rod with tendons
+    (:mod:`soro_spt.reference.tendon_rod`)."""
+    from soro_spt.reference.tendon_rod import Tendon as RodTendon
+    from soro_spt.reference.tendon_rod import tendon_rod_statics
+
+    offset, tension = np.array([0.06, 0.03]), 30.0
+    rod = tendon_rod_statics(ss.paper_arm(2), [RodTendon(offset, 0, tension)])
+    errors = []
+    for n in (4, 8, 16):
+        arm = ss.paper_arm(n)
+        act = Actuation([Tendon(offset, pieces=(0, n // 2 - 1))])
+        q = ss.equilibrium(arm, actuation=act, efforts=jnp.array([tension]))
+        errors.append(np.linalg.norm(np.asarray(ss.tip_pose(arm, q)[:3, 3])
+                                     - np.asarray(rod.tip_position)))
+    ratios = np.array(errors[:-1]) / np.array(errors[1:])
+    assert np.all((ratios > 3.5) & (ratios < 4.5)), (errors, ratios)
+
+
+@pytest.mark.slow
+def test_actuator_pid_gains_tune_through_the_closed_loop():
+    """``soro_spt.tune`` lowers the tracking cost of ActuatorPID on a reachable target,
+    its first gradient checked against central differences (``check=True`` raises on a
+    mismatch)."""
+    arm, act = ss.tendon_arm(2, sections=1, per_section=3)
+    target = ss.SetPoint.from_efforts(arm, act, jnp.array([30.0, 10.0, 20.0]))
+    q0 = ss.equilibrium(arm)
+
+    def cost(g):
+        sol = ss.simulate(arm, ss.ActuatorPID(kp=g["kp"], kd=g["kd"], ki=g["ki"]), target,
+                          t1=1.0, h_fast=0.02, slow_every=5, hold="torque", actuation=act,
+                          q0=q0, differentiation="forward")
+        return ss.cost(sol, target)
+
+    result = ss.tune(cost, dict(kp=500.0, kd=50.0, ki=100.0), steps=6, learning_rate=0.2,
+                     mode="forward", check=True, check_tolerance=1e-4)
+    assert result.costs[result.best] < 0.9 * result.costs[0]
+
+
+def test_lqr_loop_follows_its_sampled_linearisation():
+    """Near its target the simulated loop of ActuatorLQR (efforts held 20 ms) is the
+    designed linear map ``x_{k+1} = (A_d - B_d K) x_k``, whose spectral radius is < 1."""
+    arm, act = ss.tendon_arm(2, sections=1, per_section=4)
+    target = ss.SetPoint.from_efforts(arm, act, jnp.array([30.0, 10.0, 20.0, 15.0]))
+    h = 0.02
+    ctrl = ss.ActuatorLQR.design(arm, act, target.q, h)
+    F = ctrl.closed_loop(arm, act, h)
+    assert np.max(np.abs(np.linalg.eigvals(F))) < 1
+    dq = 1e-4 * jax.random.normal(jax.random.PRNGKey(0), (arm.dof,))
+    sol = ss.simulate(arm, ctrl, target, t1=0.4, h_fast=h, slow_every=1, hold="torque",
+                      actuation=act, q0=target.q + dq, rtol=1e-10, atol=1e-12)
+    x = np.concatenate([np.asarray(dq), np.zeros(arm.dof)])
+    predicted = [x]
+    for _ in range(len(sol.ts) - 1):
+        predicted.append(F @ predicted[-1])
+    simulated = np.concatenate([np.asarray(sol.q) - np.asarray(target.q), np.asarray(sol.qd)], 1)
+    gap = np.max(np.abs(simulated - np.array(predicted)), 1)
+    size = np.max(np.abs(np.array(predicted)), 1)
+    assert np.all(gap <= 1e-2 * np.max(size))  # second order in the 1e-4 perturbation

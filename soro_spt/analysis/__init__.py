@@ -1,11 +1,24 @@
-"""Analyses of closed-loop runs: the sampled loop linearised at its equilibrium, runs
-continued until they settle, the measures every experiment reports, model-error boxes,
-and a check of a cost's derivatives against central differences.
+"""Analyses of closed-loop runs: the sampled loop linearised at its equilibrium (with a
+measurement delay, and its noise floor under white measurement noise), runs continued
+until they settle, the measures every experiment reports, model-error boxes, and a
+check of a cost's derivatives against central differences.
 
 Above :mod:`soro_spt.simulate` and :mod:`soro_spt.measures`, below the programs
 (``experiments/``): what a program computes besides parsing and printing lives here.
 """
 
+from .actuated import (
+    ACTUATED_BOX,
+    ACTUATED_PARAMETERS,
+    actuated_batch,
+    actuated_metrics,
+    actuated_model,
+    actuator_controllers,
+    random_efforts,
+    reachable_targets,
+    scaled_offsets,
+    tip_targets,
+)
 from .gradients import GradientCheck, GradientMismatch, check_gradient
 from .linearise import PeriodMap, period_map, spectral_radius
 from .metrics import (
@@ -35,6 +48,16 @@ from .model_error import (
 from .runs import join, restarted, simulate_until
 
 __all__ = [
+    "ACTUATED_BOX",
+    "ACTUATED_PARAMETERS",
+    "actuated_batch",
+    "actuated_metrics",
+    "actuated_model",
+    "actuator_controllers",
+    "random_efforts",
+    "reachable_targets",
+    "scaled_offsets",
+    "tip_targets",
     "check_gradient",
     "GradientCheck",
     "GradientMismatch",

@@ -16,6 +16,8 @@ r"""Strain-regulation controllers under one sampled-controller protocol.
   along a ramp to the set point, its stiffness scheduled on the ramp's inertia;
 - :mod:`~soro_spt.control.actuator_pid`: :class:`ActuatorPID`, :class:`EnergyShaping`:
   laws that command a few bounded actuators (tendons, chambers) in their own coordinates;
+- :mod:`~soro_spt.control.actuator_lqr`: :class:`ActuatorLQR`, a digital LQR of the
+  actuated, sampled linearisation at the target;
 - :mod:`~soro_spt.control.allocation`: :class:`Allocated`, a full-force law's command
   mapped to the actuators' efforts.
 
@@ -26,6 +28,7 @@ Gains are array leaves (``jax.vmap``/``jax.grad`` reach them); build batches wit
 from .actuator_pid import ActuatorHeld as ActuatorHeld
 from .actuator_pid import ActuatorPID as ActuatorPID
 from .actuator_pid import EnergyShaping as EnergyShaping
+from .actuator_lqr import ActuatorLQR as ActuatorLQR
 from .allocation import Allocated as Allocated
 from .backstepping import FastBackstepping as FastBackstepping
 from .backstepping import SlowBackstepping as SlowBackstepping

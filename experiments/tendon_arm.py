@@ -1,0 +1,309 @@
+"""Regulation with few bounded actuators: the paper's arm driven by tendons or chambers.
+
+The plant is the paper's arm (under water, its weight and 10 N tip load) with 4 tendons
+90 degrees apart per section, two sections (``soro_spt.tendon_arm``; ``--actuators
+chambers``: 3 chambers per section), tensions >= 0. Targets the actuators can hold:
+equilibria of seeded random admissible efforts (``--targets``, default 20) and tips of
+other such equilibria (``--tip-targets``, default 5) reached back by inverse statics
+(``soro_spt.efforts_for_tip``). Every controller runs from the unactuated equilibrium to
+every target, efforts held at ``h_f`` (default 0.01 s; slow layer every 10), for
+``--t1`` s (default 20), one compiled batch per controller and arm:
+
+- ``lqr``: ActuatorLQR, a digital LQR of the sampled, actuated linearisation at each
+  target (designed on the controller's model; ``--rho`` weighs the efforts);
+- ``pid``: ActuatorPID, collocated PID on the tendon lengths + inverse statics;
+- ``energy``: EnergyShaping, the same without integral action (Pustina et al. 2024);
+- ``spt``, ``pd``, ``robust``: the full-force laws (the paper's gains; the robust
+  regulator shaped at each target) through Allocated, the bounded least-squares
+  allocation of their command.
+
+    python -m experiments.tendon_arm --quick
+    python -m experiments.tendon_arm --controller pid --pieces 6 --box
+    python -m experiments.tendon_arm --target-efforts 10,0,30,0,5,5,0,20 --controller pid
+    python -m experiments.tendon_arm --target-tip 0.5,1.8,0.1 --controller pid energy
+    python -m experiments.tendon_arm --model young=0.2 --model offset_scale=-0.1
+
+``--box``: the model-error box (E and viscosity +-20 %, density and tip load +-10 %,
+tendon offsets +-10 %: the exact model, singles and the 32 corners) for every chosen
+controller; ``--model KEY=VALUE``: one model member instead. Prints per controller and
+member the targets reached (status 0, tip error <= 1 mm, settled) and the worst numbers;
+JSON ``rows``: one per controller, target and member.
+"""
+
+from __future__ import annotations
+
+import time
+
+from experiments import cli, paper, records
+
+NAME = "tendon_arm"
+ACTUATORS = ("tendons", "chambers")
+CONTROLLERS = ("lqr", "pid", "energy", "spt", "pd", "robust")
+FULL_FORCE = ("spt", "pd", "robust")
+TIP_LIMIT = 1e-3
+QUICK_COST = "4 pieces, 3 reachable targets and 1 tip target, lqr and pid, 5 s"
+PAPER_CONFIG = {6: paper.EXPERIMENT_1, 10: paper.EXPERIMENT_2}
+
+
+def _vector(text, option):
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise cli.CliError(f"{option} must be comma-separated numbers, got {text!r}") from None
+    return values
+
+
+def build_parser():
+    ap = cli.parser(f"experiments.{NAME}", __doc__, quick=QUICK_COST)
+    ap.add_argument("--actuators", choices=ACTUATORS, default="tendons")
+    ap.add_argument("--controller", nargs="+", choices=CONTROLLERS, default=list(CONTROLLERS))
+    ap.add_argument("--pieces", nargs="+", type=cli.positive_int, default=[6, 10])
+    ap.add_argument("--targets", type=cli.nonnegative_int, default=20,
+                    help="reachable targets: equilibria of random admissible efforts")
+    ap.add_argument("--tip-targets", type=cli.nonnegative_int, default=5)
+    ap.add_argument("--target-efforts", default=None, metavar="A1,...,AM",
+                    help="one target: the equilibrium of these efforts")
+    ap.add_argument("--target-tip", default=None, metavar="X,Y,Z",
+                    help="one target: the tip position (m, base frame)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--t1", type=cli.positive, default=20.0)
+    ap.add_argument("--h-fast", type=cli.positive, default=0.01)
+    ap.add_argument("--slow-every", type=cli.positive_int, default=10)
+    ap.add_argument("--rho", type=cli.positive, default=0.01,
+                    help="lqr: the weight of the efforts in its cost (default %(default)s)")
+    ap.add_argument("--box", action="store_true", help="every member of the model-error box")
+    ap.add_argument("--model", action="append", default=[], metavar="KEY=VALUE",
+                    help="one model error (young, viscosity, density, tip_force, offset_scale)")
+    return ap
+
+
+def _check(args):
+    if args.quick:
+        args.pieces, args.targets, args.tip_targets, args.t1 = [4], 3, 1, 5.0
+        if args.controller == list(CONTROLLERS):
+            args.controller = ["lqr", "pid"]
+    for n in args.pieces:
+        if n < 2:
+            raise cli.CliError(f"--pieces must be >= 2 (two sections of actuators), got {n}")
+    cli.check_schedule(args.t1, args.h_fast, args.slow_every)
+    from soro_spt.analysis.actuated import ACTUATED_PARAMETERS
+
+    args.errors = cli.key_values(args.model, "--model", allowed=ACTUATED_PARAMETERS)
+    if args.box and args.errors:
+        raise cli.CliError("--box and --model exclude each other (the box has its members)")
+    args.efforts = None if args.target_efforts is None else _vector(args.target_efforts,
+                                                                    "--target-efforts")
+    args.tip = None if args.target_tip is None else _vector(args.target_tip, "--target-tip")
+    if args.tip is not None and len(args.tip) != 3:
+        raise cli.CliError(f"--target-tip must be three numbers x,y,z, got {len(args.tip)}")
+    if args.efforts is not None and any(a < 0 for a in args.efforts):
+        raise cli.CliError(f"--target-efforts must be >= 0 (tensions and pressures only pull "
+                           f"or inflate), got {args.efforts}")
+
+
+def _plant(kind, n):
+    import soro_spt
+
+    return soro_spt.tendon_arm(n) if kind == "tendons" else soro_spt.chamber_arm(n)
+
+
+def _targets(arm, act, args):
+    """``(names, q targets (k, 6N), tip targets found)``."""
+    import numpy as np
+
+    from soro_spt.actuation import typical_efforts
+    from soro_spt.analysis import actuated as A
+
+    scale = 1.1 * np.asarray(typical_efforts(arm, act))
+    names, qs = [], []
+    if args.efforts is not None or args.tip is not None:
+        if args.efforts is not None:
+            a = act.check_efforts(np.asarray(args.efforts), "--target-efforts")
+            qs.append(A.reachable_targets(arm, act, np.asarray(a)[None])[0])
+            names.append("efforts")
+        if args.tip is not None:
+            import soro_spt
+
+            found = soro_spt.efforts_for_tip(arm, act, np.asarray(args.tip))
+            if found.tip_error > 1e-6:
+                raise cli.CliError(f"--target-tip {args.tip} is out of reach of the admissible "
+                                   f"efforts: the closest tip found is {found.tip_error:.3g} m "
+                                   f"away")
+            qs.append(np.asarray(found.q))
+            names.append("tip")
+        return names, np.stack(qs)
+    if args.targets:
+        E = A.random_efforts(act, args.targets, seed=args.seed, scale=scale)
+        qs.extend(A.reachable_targets(arm, act, E))
+        names += [f"efforts {k}" for k in range(args.targets)]
+    if args.tip_targets:
+        with cli.compiling(f"inverse statics for {args.tip_targets} tip targets"):
+            _, found = A.tip_targets(arm, act, args.tip_targets, seed=args.seed + 1, scale=scale)
+        for k, f in enumerate(found):
+            if f.tip_error > 1e-6:
+                print(f"  tip target {k}: inverse statics missed it by {f.tip_error:.3g} m; "
+                      f"skipped")
+                continue
+            qs.append(np.asarray(f.q))
+            names.append(f"tip {k}")
+    return names, np.stack(qs)
+
+
+def _controllers(arm, act, n, names):
+    import soro_spt
+    from soro_spt.analysis.actuated import actuator_controllers
+
+    from experiments.controllers import ROBUST_DEFAULTS, make
+
+    config = dict(PAPER_CONFIG.get(n, paper.EXPERIMENT_1), pieces=n)
+    config["fast"] = min(config["fast"], n - 1)
+    partition = soro_spt.Partition.proximal(n, config["fast"])
+    out = dict(actuator_controllers(arm, act), lqr=None)
+    full = {}
+    for name in names:
+        if name in ("spt", "pd"):
+            full[name] = soro_spt.Allocated(make(name, config, partition))
+        elif name == "robust":
+            g = dict(ROBUST_DEFAULTS)
+            ki = g.pop("ki")
+
+            def robust(q_t, model=arm, g=g, ki=ki):
+                return soro_spt.Allocated(soro_spt.RobustStrainRegulator.shaped(
+                    partition, model, q_t, ki_fast=ki, ki_slow=ki, **g))
+            full[name] = robust
+    out.update(full)
+    return {name: out[name] for name in names}
+
+
+def _members(args):
+    from soro_spt.analysis import box_members
+    from soro_spt.analysis.actuated import ACTUATED_BOX
+
+    if args.box:
+        return box_members(ACTUATED_BOX)
+    return [("nominal" if not args.errors else
+             ",".join(f"{k}={v:g}" for k, v in args.errors.items()), dict(args.errors))]
+
+
+def run(args):
+    _check(args)
+    cli.check_writable(json_path=args.json, folders=() if args.no_figures else (args.out,))
+    cli.start_jax(args)
+    import numpy as np
+
+    import soro_spt
+    from soro_spt.analysis import actuated as A
+
+    rows, figures = [], []
+    for n in args.pieces:
+        arm, act = _plant(args.actuators, n)
+        names, targets = _targets(arm, act, args)
+        controllers = _controllers(arm, act, n, args.controller)
+        q0 = soro_spt.equilibrium(arm)
+        print(f"\n{n} pieces, {act.size} {args.actuators}, {len(names)} targets, "
+              f"{args.t1:g} s, efforts held at {args.h_fast:g} s")
+        for member, errors in _members(args):
+            model, model_act = A.actuated_model(n, act, errors) if errors else (None, None)
+            for cname, ctrl in controllers.items():
+                if cname == "lqr":
+                    ctrl = [soro_spt.ActuatorLQR.design(model or arm, model_act or act, q_t,
+                                                        args.h_fast, rho=args.rho)
+                            for q_t in targets]
+                elif callable(ctrl) and not isinstance(ctrl, soro_spt.Controller) and errors:
+                    design = model
+
+                    def ctrl(q_t, make=ctrl, design=design):  # noqa: F811 - designed on the model
+                        return make(q_t, model=design)
+                t = time.perf_counter()
+                with cli.compiling(f"{cname} on {member}"):
+                    out, qs, us = A.actuated_batch(
+                        arm, act, ctrl, targets, t1=args.t1, h_fast=args.h_fast,
+                        slow_every=args.slow_every, q0=q0, model=model,
+                        model_actuation=model_act)
+                wall = time.perf_counter() - t
+                for k, name in enumerate(names):
+                    rows.append(dict(pieces=n, controller=cname, target=name, parameter=member,
+                                     errors=errors, wall_time=wall,
+                                     **records.clean({key: v[k] for key, v in out.items()})))
+                ok = [r for r in rows[-len(names):] if _reached(r)]
+                worst = max((r["tip_error"] if r["tip_error"] is not None else np.inf)
+                            for r in rows[-len(names):])
+                print(f"  {cname:>7} {member:>24}: {len(ok)}/{len(names)} reached "
+                      f"(tip <= {TIP_LIMIT * 1e3:g} mm, settled), worst tip error "
+                      f"{cli.fmt(worst)} m, min effort {cli.fmt(float(np.min(out['min_effort'])))}"
+                      f", saturated {cli.fmt(float(np.max(out['saturated_fraction'])))} "
+                      f"({wall:.0f} s)")
+                if not args.no_figures and member == _members(args)[0][0]:
+                    figures += _figures(args, arm, act, n, cname, names, targets, qs, us)
+        if not args.no_figures:
+            figures.append(_workspace(args, arm, act, n, targets))
+    if not args.no_figures and args.box:
+        from soro_spt import plotting
+
+        figures.append(plotting.box_outcomes(rows, f"{args.out}/box_outcomes.png"))
+    records.write_json(args.json, experiment=NAME, command=records.command_line(
+        f"experiments.{NAME}", args.argv), config=dict(
+            actuators=args.actuators, pieces=args.pieces, t1=args.t1, h_fast=args.h_fast,
+            slow_every=args.slow_every, seed=args.seed, box=args.box, errors=args.errors),
+        rows=rows, units=dict(tip_error="m", peak_effort="N or Pa", min_effort="N or Pa",
+                              peak_clip="N or Pa", saturated_fraction="1 (share of samples)"))
+    for f in figures:
+        print(f"wrote {f}")
+
+
+def _reached(row):
+    return (row["status"] == 0 and row["tip_error"] is not None
+            and row["tip_error"] <= TIP_LIMIT and row["settling_time"] is not None)
+
+
+def _figures(args, arm, act, n, cname, names, targets, qs, us):
+    import numpy as np
+
+    import soro_spt
+    from soro_spt import plotting
+
+    ts = args.h_fast * np.arange(qs.shape[1])
+    sol = soro_spt.Solution(ts=ts, q=qs[0], qd=np.zeros_like(qs[0]), u=us[0], records={},
+                            num_steps=np.zeros(us.shape[1], int), num_slow_steps=None,
+                            status=0, failure_time=np.nan, failure_q=qs[0][0],
+                            failure_qd=qs[0][0], held=None)
+    out = [plotting.backbone_snapshots(arm, sol, f"{args.out}/{n}_{cname}_snapshots.png",
+                                       times=(0.0, 1.0, 2.0, 5.0, 10.0),
+                                       reference=soro_spt.SetPoint(targets[0]),
+                                       title=f"{cname}: to {names[0]}")]
+    out.append(plotting.effort_histories(ts, us[0], act.names, act.lower, act.upper,
+                                         f"{args.out}/{n}_{cname}_efforts.png",
+                                         title=f"{cname}: efforts to {names[0]}"))
+    return out
+
+
+def _workspace(args, arm, act, n, targets):
+    import jax
+    import numpy as np
+
+    import soro_spt
+    from soro_spt import plotting
+    from soro_spt.actuation import typical_efforts
+    from soro_spt.analysis import actuated as A
+
+    E = A.random_efforts(act, 200, seed=args.seed + 7, scale=1.1 * np.asarray(typical_efforts(arm, act)))
+    qs = A.reachable_targets(arm, act, E)
+    tip = jax.jit(jax.vmap(lambda q: soro_spt.tip_pose(arm, q)[:3, 3]))
+    rest = np.asarray(soro_spt.backbone(arm, soro_spt.equilibrium(arm)))
+    return plotting.reachable_workspace(arm, np.asarray(tip(qs)), rest, np.asarray(tip(targets)),
+                                        f"{args.out}/{n}_workspace.png",
+                                        title=f"{n} pieces, {act.size} {args.actuators}")
+
+
+def _main(argv):
+    args = build_parser().parse_args(argv)
+    args.argv = argv
+    run(args)
+
+
+def main(argv=None):
+    return cli.main(_main, argv)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,176 @@
+"""Regulation with few bounded actuators, measured: targets the actuators can reach,
+the controllers that drive them, one batch of runs and its numbers, the model box.
+
+What ``experiments/tendon_arm.py`` computes: targets are equilibria of seeded random
+admissible efforts (:func:`reachable_targets`) and tips of other such equilibria
+reached back through :func:`~soro_spt.actuation.efforts_for_tip`
+(:func:`tip_targets`); :func:`actuated_batch` runs one controller to every target at
+once (``vmap``; one compiled program per controller and arm) and returns, per target,
+the numbers of :func:`actuated_metrics`.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import measures
+from ..actuation import Actuation, efforts_for_tip
+from ..control import ActuatorPID, Allocated, Controller, EnergyShaping, SetPoint
+from ..kinematics import tip_pose
+from ..statics import equilibrium
+from ..simulate import simulate
+from .metrics import SETTLING_BAND, SETTLING_MIN_DWELL
+from .model_error import ERROR_PARAMETERS, model_arm
+
+__all__ = ["ACTUATED_BOX", "ACTUATED_PARAMETERS", "scaled_offsets", "random_efforts",
+           "reachable_targets", "tip_targets", "actuated_metrics", "actuated_batch",
+           "actuated_model", "actuator_controllers"]
+
+#: The model-error box of the actuated experiments (half-widths, relative): the arm's
+#: parameters as :data:`~soro_spt.analysis.ERROR_PARAMETERS`, and the actuators' offsets.
+ACTUATED_BOX = dict(young=0.2, viscosity=0.2, density=0.1, tip_force=0.1, offset_scale=0.1)
+ACTUATED_PARAMETERS = ERROR_PARAMETERS + ("offset_scale",)
+
+
+def scaled_offsets(actuation: Actuation, scale) -> Actuation:
+    """``actuation`` with every routing offset times ``scale`` (traceable)."""
+    return eqx.tree_at(lambda a: [act.offset for act in a.actuators], actuation,
+                       [act.offset * scale for act in actuation.actuators])
+
+
+def actuated_model(pieces: int, actuation: Actuation, errors) -> tuple:
+    """``(arm, actuation)`` of a model with relative errors: the arm's as
+    :func:`~soro_spt.analysis.model_arm`, ``offset_scale`` on the offsets (``1 + d``)."""
+    unknown = sorted(set(errors) - set(ACTUATED_PARAMETERS))
+    if unknown:
+        raise ValueError(f"actuated_model: errors names unknown parameters {unknown}; expected "
+                         f"some of {list(ACTUATED_PARAMETERS)}")
+    arm_errors = {k: v for k, v in errors.items() if k != "offset_scale"}
+    return (model_arm(pieces, arm_errors),
+            scaled_offsets(actuation, 1.0 + errors.get("offset_scale", 0.0)))
+
+
+def random_efforts(actuation: Actuation, count: int, *, seed: int, scale) -> np.ndarray:
+    """``(count, m)`` efforts uniform in ``[lower, min(upper, lower + scale)]`` (seeded)."""
+    if not isinstance(count, int) or count < 1:
+        raise ValueError(f"count must be an integer >= 1, got {count!r}")
+    rng = np.random.default_rng(seed)
+    lo = np.asarray(actuation.lower, float)
+    hi = np.minimum(np.asarray(actuation.upper, float), lo + np.broadcast_to(scale, lo.shape))
+    return lo + (hi - lo) * rng.uniform(size=(count, actuation.size))
+
+
+@eqx.filter_jit
+def _equilibria(arm, actuation, efforts):
+    def one(a):
+        return equilibrium(arm, actuation=actuation, efforts=a, throw=False)
+    return jax.vmap(one)(efforts)
+
+
+def reachable_targets(arm, actuation: Actuation, efforts) -> np.ndarray:
+    """The equilibria ``(count, 6N)`` of the rows of ``efforts`` (one compiled batch);
+    ``ValueError`` naming the rows whose equilibrium did not converge."""
+    q = np.asarray(_equilibria(arm, actuation, jnp.asarray(efforts)))
+    bad = np.flatnonzero(~np.all(np.isfinite(q), 1))
+    if bad.size:
+        raise ValueError(f"efforts rows {bad.tolist()} have no converged equilibrium")
+    return q
+
+
+def tip_targets(arm, actuation: Actuation, count: int, *, seed: int, scale, tol=1e-9):
+    """``count`` tips of equilibria of random admissible efforts, each reached back by
+    :func:`~soro_spt.actuation.efforts_for_tip` from the middle of the bounds: a list of
+    :class:`~soro_spt.actuation.TipEfforts` (its ``tip_error`` says how close)."""
+    tips = [np.asarray(tip_pose(arm, q)[:3, 3])
+            for q in reachable_targets(arm, actuation, random_efforts(actuation, count,
+                                                                      seed=seed, scale=scale))]
+    return tips, [efforts_for_tip(arm, actuation, p, tol=tol) for p in tips]
+
+
+def actuated_metrics(sol, arm, actuation, target_q, band: float = SETTLING_BAND,
+                     min_dwell: float = SETTLING_MIN_DWELL) -> dict:
+    """The numbers of one actuated run (pure JAX, for inside a batch): ``status``,
+    ``final_error`` (max strain error at the end), ``tip_error`` (m, the tip's distance
+    to the target's at the end), ``settling_time`` (the experiments' rule),
+    ``peak_effort``, ``min_effort`` (over the written efforts), ``saturated_fraction``
+    (the share of samples at which the bounds clipped some effort), ``peak_clip``."""
+    ref = SetPoint(target_q)
+    tip = tip_pose(arm, sol.q[-1])[:3, 3]
+    tip_t = tip_pose(arm, target_q)[:3, 3]
+    failed = sol.status != 0
+    clipped = sol.records["clipped_efforts"]
+    return dict(status=sol.status,
+                final_error=measures.final_error(sol, ref),
+                tip_error=jnp.where(failed, jnp.nan, jnp.sqrt(jnp.sum((tip - tip_t) ** 2))),
+                settling_time=measures.settling_time(sol, ref, band, min_dwell),
+                peak_effort=jnp.max(sol.u), min_effort=jnp.min(sol.u),
+                saturated_fraction=jnp.mean(clipped > 0),
+                peak_clip=jnp.max(sol.records["clip"]))
+
+
+def actuated_batch(arm, actuation, controller, targets, *, t1: float, h_fast: float,
+                   slow_every: int, q0=None, model=None, model_actuation=None, noise=None,
+                   delay: float = 0.0, max_steps: int = 4096, solver=None):
+    """Run ``controller`` from ``q0`` (default the unactuated equilibrium) to every row
+    of ``targets`` (``(count, 6N)``) on the plant ``(arm, actuation)``, the controller's
+    model ``(model, model_actuation)``; returns a dict of ``(count,)`` arrays
+    (:func:`actuated_metrics`), the runs' strains ``q`` ``(count, n + 1, 6N)`` and efforts
+    ``u`` ``(count, n, m)``.
+
+    ``controller``: a :class:`~soro_spt.control.Controller`; a function of the target
+    ``q_t`` (6N,) returning one (a law designed at its target inside the batch, traced:
+    e.g. the robust regulator's shaping); or a sequence of controllers, one per target
+    (designed outside, e.g. :meth:`~soro_spt.control.ActuatorLQR.design`), stacked."""
+    if q0 is None:
+        q0 = equilibrium(arm)
+    per_target = isinstance(controller, (list, tuple))
+    if per_target:
+        if len(controller) != len(targets):
+            raise ValueError(f"controller: one per target expected ({len(targets)}), got "
+                             f"{len(controller)}")
+        stacked = jax.tree.map(lambda *x: jnp.stack(x), *controller)
+    make = None if isinstance(controller, Controller) or per_target else controller
+    fixed = controller if isinstance(controller, Controller) else None
+    out, (q, u) = _batch(arm, actuation, fixed, make, stacked if per_target else None,
+                         jnp.asarray(targets), q0, model, model_actuation, noise,
+                         dict(t1=t1, h_fast=h_fast, slow_every=slow_every, delay=delay,
+                              max_steps=max_steps, solver=solver))
+    return {k: np.asarray(v) for k, v in out.items()}, np.asarray(q), np.asarray(u)
+
+
+@eqx.filter_jit
+def _batch(arm, actuation, fixed, make, stacked, targets, q0, model, model_actuation, noise,
+           settings):
+    """One compiled program per arm, controller structure and settings (module level, so
+    that the model-error members of a box, which differ in leaf values only, share it)."""
+    def one(q_t, ctrl):
+        ctrl = fixed if fixed is not None else (make(q_t) if ctrl is None else ctrl)
+        sol = simulate(arm, ctrl, SetPoint(q_t), hold="torque", actuation=actuation, model=model,
+                       model_actuation=model_actuation, noise=noise, q0=q0, throw=False,
+                       **settings)
+        return actuated_metrics(sol, arm, actuation, q_t), (sol.q, sol.u)
+    return jax.vmap(one)(targets, stacked)
+
+
+def actuator_controllers(arm, actuation, *, full_force=None) -> dict:
+    """The actuated experiments' controllers by name, with their default gains:
+    ``pid`` (:class:`~soro_spt.control.ActuatorPID`), ``energy``
+    (:class:`~soro_spt.control.EnergyShaping`) and, for every ``name: controller`` in
+    ``full_force`` (full-force laws), ``name`` allocated (:class:`~soro_spt.control.Allocated`).
+
+    The actuator gains scale with the arm: ``Kp`` is the stiffness in the tendon's length
+    of the arm's own bending over its length (``E J / (L |d|^2)``), ``Kd = 0.1 s Kp``,
+    ``Ki = 0.5 /s Kp`` (docs/actuation.md).
+    """
+    d = jnp.stack([jnp.mean(jnp.sqrt(jnp.sum(a.offset.reshape(-1, 2) ** 2, -1)))
+                   for a in actuation.actuators])
+    c = jnp.abs(jnp.stack([a.scale() for a in actuation.actuators]))
+    kp = np.asarray(arm.young * arm.second_moment / (arm.length * d * d * c))
+    out = dict(pid=ActuatorPID(kp=kp, kd=0.1 * kp, ki=0.5 * kp),
+               energy=EnergyShaping(kp=kp, kd=0.1 * kp))
+    for name, ctrl in (full_force or {}).items():
+        out[name] = Allocated(ctrl)
+    return out
