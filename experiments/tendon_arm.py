@@ -41,6 +41,9 @@ ACTUATORS = ("tendons", "chambers")
 CONTROLLERS = ("lqr", "pid", "energy", "spt", "pd", "robust")
 FULL_FORCE = ("spt", "pd", "robust")
 TIP_LIMIT = 1e-3
+#: soro_spt.analysis.ACTUATED_PARAMETERS, spelled here so that checking the arguments
+#: imports no JAX (tests/test_cli.py checks that they agree).
+MODEL_KEYS = ("young", "viscosity", "density", "tip_force", "offset_scale")
 QUICK_COST = "4 pieces, 3 reachable targets and 1 tip target, lqr and pid, 5 s"
 PAPER_CONFIG = {6: paper.EXPERIMENT_1, 10: paper.EXPERIMENT_2}
 
@@ -71,6 +74,11 @@ def build_parser():
     ap.add_argument("--slow-every", type=cli.positive_int, default=10)
     ap.add_argument("--rho", type=cli.positive, default=0.01,
                     help="lqr: the weight of the efforts in its cost (default %(default)s)")
+    ap.add_argument("--noise", default=None, metavar="Q_STD,QD_STD",
+                    help="sensor noise on the sampled strains and strain rates")
+    ap.add_argument("--noise-seed", type=int, default=0)
+    ap.add_argument("--delay", type=float, default=0.0, metavar="S",
+                    help="measurement delay, a whole number of fast periods (s)")
     ap.add_argument("--box", action="store_true", help="every member of the model-error box")
     ap.add_argument("--model", action="append", default=[], metavar="KEY=VALUE",
                     help="one model error (young, viscosity, density, tip_force, offset_scale)")
@@ -86,14 +94,23 @@ def _check(args):
         if n < 2:
             raise cli.CliError(f"--pieces must be >= 2 (two sections of actuators), got {n}")
     cli.check_schedule(args.t1, args.h_fast, args.slow_every)
-    from soro_spt.analysis.actuated import ACTUATED_PARAMETERS
-
-    args.errors = cli.key_values(args.model, "--model", allowed=ACTUATED_PARAMETERS)
+    args.errors = cli.key_values(args.model, "--model", allowed=MODEL_KEYS)
     if args.box and args.errors:
         raise cli.CliError("--box and --model exclude each other (the box has its members)")
     args.efforts = None if args.target_efforts is None else _vector(args.target_efforts,
                                                                     "--target-efforts")
     args.tip = None if args.target_tip is None else _vector(args.target_tip, "--target-tip")
+    args.noise_std = None
+    if args.noise is not None:
+        args.noise_std = _vector(args.noise, "--noise")
+        if len(args.noise_std) != 2 or any(not (v >= 0) or v == float("inf")
+                                           for v in args.noise_std):
+            raise cli.CliError(f"--noise must be two finite numbers >= 0, Q_STD,QD_STD, got "
+                               f"{args.noise!r}")
+    periods = args.delay / args.h_fast
+    if not (args.delay >= 0 and abs(periods - round(periods)) < 1e-9 and args.delay < args.t1):
+        raise cli.CliError(f"--delay must be a whole number of fast periods ({args.h_fast:g} s) "
+                           f"shorter than --t1, got {args.delay!r}")
     if args.tip is not None and len(args.tip) != 3:
         raise cli.CliError(f"--target-tip must be three numbers x,y,z, got {len(args.tip)}")
     if args.efforts is not None and any(a < 0 for a in args.efforts):
@@ -195,6 +212,12 @@ def run(args):
     from soro_spt.analysis import actuated as A
 
     rows, figures = [], []
+    noise = None
+    if args.noise_std is not None:
+        import jax
+
+        noise = soro_spt.Noise(jax.random.key(args.noise_seed), q_std=args.noise_std[0],
+                               qd_std=args.noise_std[1])
     for n in args.pieces:
         arm, act = _plant(args.actuators, n)
         names, targets = _targets(arm, act, args)
@@ -219,12 +242,13 @@ def run(args):
                     out, qs, us = A.actuated_batch(
                         arm, act, ctrl, targets, t1=args.t1, h_fast=args.h_fast,
                         slow_every=args.slow_every, q0=q0, model=model,
-                        model_actuation=model_act)
+                        model_actuation=model_act, noise=noise, delay=args.delay)
                 wall = time.perf_counter() - t
                 for k, name in enumerate(names):
                     rows.append(dict(pieces=n, controller=cname, target=name, parameter=member,
                                      errors=errors, wall_time=wall,
                                      **records.clean({key: v[k] for key, v in out.items()})))
+                _write(args, rows)
                 ok = [r for r in rows[-len(names):] if _reached(r)]
                 worst = max((r["tip_error"] if r["tip_error"] is not None else np.inf)
                             for r in rows[-len(names):])
@@ -241,14 +265,20 @@ def run(args):
         from soro_spt import plotting
 
         figures.append(plotting.box_outcomes(rows, f"{args.out}/box_outcomes.png"))
+    _write(args, rows)
+    for f in figures:
+        print(f"wrote {f}")
+
+
+def _write(args, rows):
+    """The JSON so far (written after every batch: an interrupted run keeps its rows)."""
     records.write_json(args.json, experiment=NAME, command=records.command_line(
         f"experiments.{NAME}", args.argv), config=dict(
             actuators=args.actuators, pieces=args.pieces, t1=args.t1, h_fast=args.h_fast,
-            slow_every=args.slow_every, seed=args.seed, box=args.box, errors=args.errors),
+            slow_every=args.slow_every, seed=args.seed, box=args.box, errors=args.errors,
+            noise=args.noise_std, noise_seed=args.noise_seed, delay=args.delay, rho=args.rho),
         rows=rows, units=dict(tip_error="m", peak_effort="N or Pa", min_effort="N or Pa",
                               peak_clip="N or Pa", saturated_fraction="1 (share of samples)"))
-    for f in figures:
-        print(f"wrote {f}")
 
 
 def _reached(row):

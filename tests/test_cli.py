@@ -16,7 +16,7 @@ import pytest
 
 from benchmarks import bench_compile, bench_regulation, bench_stiff
 from experiments import (cli, five_axis, gradient_check, records, robust_box, sweep_gains,
-                         tune_gains, two_axis)
+                         tendon_arm, tune_gains, two_axis)
 from soro_spt import precision
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -49,6 +49,14 @@ BAD = [
     (tune_gains, ["--pieces", "3", "--fast", "3"], "--fast must be in 1..2"),
     (tune_gains, ["--lr", "-1"], "--lr"),
     (gradient_check, ["--kp", "-1"], "--kp"),
+    (tendon_arm, ["--noise", "1,2,3"], "--noise must be two"),
+    (tendon_arm, ["--noise=-1,0"], "--noise must be two"),
+    (tendon_arm, ["--delay", "0.015"], "--delay must be a whole number"),
+    (tendon_arm, ["--model", "foo=1"], "unknown key 'foo'"),
+    (tendon_arm, ["--target-tip", "1,2"], "--target-tip must be three"),
+    (tendon_arm, ["--target-efforts", "1,-2"], "--target-efforts must be >= 0"),
+    (tendon_arm, ["--pieces", "1"], "--pieces must be >= 2"),
+    (tendon_arm, ["--box", "--model", "young=0.1"], "exclude each other"),
     (gradient_check, ["--step", "0"], "--step"),
     (gradient_check, ["--pieces", "0"], "--pieces"),
     (tune_gains, ["--steps", "0"], "--steps"),
@@ -157,10 +165,10 @@ def test_subprocess_exit_status_and_single_line():
 def test_help_imports_no_jax():
     code = """
 import sys
-from experiments import two_axis, five_axis, sweep_gains, tune_gains, gradient_check
+from experiments import two_axis, five_axis, sweep_gains, tune_gains, gradient_check, tendon_arm
 from benchmarks import bench_compile, bench_regulation
-for m in (two_axis, five_axis, sweep_gains, tune_gains, gradient_check, bench_regulation,
-          bench_compile):
+for m in (two_axis, five_axis, sweep_gains, tune_gains, gradient_check, tendon_arm,
+          bench_regulation, bench_compile):
     try:
         m.main(["--help"])
     except SystemExit as e:
@@ -237,3 +245,9 @@ def test_an_entry_point_keeps_the_cache_folder_the_process_has(tmp_path, monkeyp
     finally:
         for name, value in before.items():
             jax.config.update(name, value)
+
+
+def test_tendon_arm_model_keys_are_the_library_s():
+    from soro_spt.analysis import ACTUATED_PARAMETERS
+
+    assert tendon_arm.MODEL_KEYS == ACTUATED_PARAMETERS
