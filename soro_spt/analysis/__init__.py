@@ -21,6 +21,8 @@ from .actuated import (
 )
 from .gradients import GradientCheck, GradientMismatch, check_gradient
 from .linearise import PeriodMap, period_map, spectral_radius
+from .noise import NoiseFloor, discrete_lyapunov, floor_of, noise_floor, stationary_covariance
+from .sensor import Sensed
 from .metrics import (
     SETTLING_BAND,
     SETTLING_MIN_DWELL,
@@ -64,6 +66,12 @@ __all__ = [
     "PeriodMap",
     "period_map",
     "spectral_radius",
+    "Sensed",
+    "NoiseFloor",
+    "noise_floor",
+    "floor_of",
+    "stationary_covariance",
+    "discrete_lyapunov",
     "SETTLING_BAND",
     "SETTLING_MIN_DWELL",
     "settling_time",

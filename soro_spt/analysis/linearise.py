@@ -21,6 +21,14 @@ times ``max(1, |z*|)`` with alternating signs), where the error control resolves
 perturbation: the first-order change of the Jacobian cancels, the error is
 ``O(step^2)``. The fixed point's residual is ``P(z) - z`` at ``z`` itself (the mean of
 ``P(z* +- d)`` is off by ``O(step^2)``, which Newton's method would chase).
+
+**Delay and noise.** With ``delay`` (a whole number ``d`` of fast periods) the loop is
+the controller around the sensor's delay line (:class:`~soro_spt.analysis.sensor.Sensed`,
+the same loop as ``simulate(..., delay=)``): ``z`` holds the last ``d`` sampled states
+besides ``(q, qd, v)``. With ``noise_inputs`` the map's Jacobian with respect to a
+perturbation ``w`` of the measurement at each of the ``m`` fast samples of the period
+(``(m, 2n)``: ``q`` then ``qd``) comes too, ``z+ = P(z*) + A dz + G w``: what
+:func:`~soro_spt.analysis.noise_floor` propagates.
 """
 
 from __future__ import annotations
@@ -35,8 +43,10 @@ from jax.flatten_util import ravel_pytree
 
 from ..arm import Arm
 from ..control.protocol import Controller
+from ..control.estimated import delay_periods
 from ..simulate import simulate
 from .runs import restarted
+from .sensor import Sensed
 
 __all__ = ["PeriodMap", "period_map", "spectral_radius"]
 
@@ -48,7 +58,11 @@ class PeriodMap(typing.NamedTuple):
     ``(q, qd, v)``; ``residual``: ``max |P(z) - z|`` there; ``n``: the arm's degrees of
     freedom; ``unravel``: held vector ``v`` -> the controller's held pytree (as
     ``simulate(..., held0=)`` takes it); ``steps``: integrator steps of the period at
-    ``z + d``.
+    ``z + d``; ``delay``: the measurement delay in fast periods (``> 0``: the held pytree
+    is the :class:`~soro_spt.analysis.sensor.Sensed` controller's, the delay line in it);
+    ``noise_jacobian``: ``dz+/dw`` ``(len(z), m 2n)`` for the measurement perturbation
+    ``w`` at the period's ``m`` fast samples (``period_map(..., noise_inputs=True)``;
+    else ``None``).
     """
 
     jacobian: np.ndarray
@@ -57,6 +71,8 @@ class PeriodMap(typing.NamedTuple):
     n: int
     unravel: typing.Callable
     steps: int
+    delay: int = 0
+    noise_jacobian: np.ndarray | None = None
 
     @property
     def held(self):
@@ -84,28 +100,37 @@ def spectral_radius(J):
     return float(np.abs(ev[k])), complex(ev[k])
 
 
-def _map_and_jacobian(arm, model, controller, reference, z, template, settings):
-    """``(P(z), dP/dz, steps, status)`` of one slow period: ``jax.jacfwd`` of the
+def _map_and_jacobian(arm, model, controller, reference, z, template, settings,
+                      inputs=False):
+    """``(P(z), dP/dz, dP/dw, steps, status)`` of one slow period: ``jax.jacfwd`` of the
     simulator's own compiled closed loop (not jitted around it, so ``h_fast``, traced in
     the simulator, does not key a program: one per controller structure, arm shape and
-    the other static settings; ``settings``: ``(name, value)`` pairs)."""
+    the other static settings; ``settings``: ``(name, value)`` pairs). ``inputs``: also
+    by the sensor's perturbation ``w`` (a :class:`Sensed` controller's leaf; else
+    ``dP/dw`` is ``None``)."""
     settings = dict(settings)
     n = arm.dof
     dyn, rest = eqx.partition(template, eqx.is_inexact_array)
     _, unravel = ravel_pytree(dyn)
 
-    def period(z):
+    def period(z, w):
         q, qd, v = z[:n], z[n:2 * n], z[2 * n:]
-        sol = simulate(arm, controller, reference, q0=q, qd0=qd,
+        ctrl = controller if w is None else eqx.tree_at(
+            lambda c: c.perturbation, controller, w.reshape(controller.perturbation.shape))
+        sol = simulate(arm, ctrl, reference, q0=q, qd0=qd,
                        held0=eqx.combine(unravel(v), rest), model=model, throw=False,
                        differentiation="forward", **settings)
         out = restarted(sol.held, settings["t1"])
-        w, _ = ravel_pytree(eqx.filter(out, eqx.is_inexact_array))
-        Pz = jnp.concatenate([sol.q[-1], sol.qd[-1], w])
+        held, _ = ravel_pytree(eqx.filter(out, eqx.is_inexact_array))
+        Pz = jnp.concatenate([sol.q[-1], sol.qd[-1], held])
         return Pz, (Pz, jnp.sum(sol.num_steps), sol.status)
 
-    J, (Pz, steps, status) = jax.jacfwd(period, has_aux=True)(z)
-    return Pz, J, steps, status
+    if not inputs:
+        J, (Pz, steps, status) = jax.jacfwd(lambda z: period(z, None), has_aux=True)(z)
+        return Pz, J, None, steps, status
+    w0 = jnp.zeros(controller.perturbation.size, z.dtype)
+    (J, G), (Pz, steps, status) = jax.jacfwd(period, argnums=(0, 1), has_aux=True)(z, w0)
+    return Pz, J, G, steps, status
 
 
 def _check(arm, controller, reference, h_fast, slow_every, step):
@@ -131,9 +156,10 @@ def _check(arm, controller, reference, h_fast, slow_every, step):
 
 
 def period_map(arm, controller, reference, *, h_fast: float, slow_every: int = 1,
-               hold: str = "acceleration", model=None, held=None, step: float = 1e-5,
-               newton_steps: int = 4, tolerance: float = 1e-9, rtol: float = 1e-10,
-               atol: float = 1e-12, max_steps: int = 16384, **settings) -> PeriodMap:
+               hold: str = "acceleration", model=None, held=None, delay: float = 0.0,
+               noise_inputs: bool = False, step: float = 1e-5, newton_steps: int = 4,
+               tolerance: float = 1e-9, rtol: float = 1e-10, atol: float = 1e-12,
+               max_steps: int = 16384, **settings) -> PeriodMap:
     """The closed loop's one-slow-period map linearised at its fixed point (module
     docstring).
 
@@ -142,23 +168,34 @@ def period_map(arm, controller, reference, *, h_fast: float, slow_every: int = 1
     - ``arm``, ``controller``, ``reference`` (a set point), ``h_fast``, ``slow_every``,
       ``hold``, ``model``: as :func:`soro_spt.simulate`; ``settings``: its other
       keywords (``plant``, ``solver``, ``u_max``, ...; not ``t1``, ``q0``, ``qd0``,
-      ``held0``). ``rtol``, ``atol``, ``max_steps``: its solver's, tight by default (the
-      Jacobian is only as good as the steps that resolve ``step``).
+      ``held0``, ``noise``). ``rtol``, ``atol``, ``max_steps``: its solver's, tight by
+      default (the Jacobian is only as good as the steps that resolve ``step``).
     - ``held``: the held pytree at the start of a period to begin the search from
-      (default: after one period at the target from ``controller.init``).
+      (default: after one period at the target from ``controller.init``; with a delay or
+      ``noise_inputs``, the held pytree of the sensed controller, ``PeriodMap.held``).
+    - ``delay``: the measurement delay (s), a whole number of fast periods, as
+      :func:`soro_spt.simulate` takes it; ``noise_inputs``: also the Jacobian by the
+      measurement perturbation (module docstring; ``m 2n`` more columns to compute).
     - ``step``: relative size of the two-sided perturbation ``d``; ``newton_steps``:
       Newton iterations at most; ``tolerance``: ``max |P(z) - z|`` that is a fixed point.
 
     **Returns:** a :class:`PeriodMap`.
     """
     _check(arm, controller, reference, h_fast, slow_every, step)
-    clash = sorted({"t1", "q0", "qd0", "held0", "throw", "differentiation"} & set(settings))
+    clash = sorted({"t1", "q0", "qd0", "held0", "throw", "differentiation", "noise"}
+                   & set(settings))
     if clash:
         raise ValueError(f"period_map: {clash} are set by the linearisation (one slow period "
                          f"from the state being linearised)")
     if not (isinstance(newton_steps, int) and newton_steps >= 0):
         raise ValueError(f"period_map: newton_steps must be an integer >= 0, got "
                          f"{newton_steps!r}")
+    d = delay_periods(delay, h_fast, "period_map")
+    if not isinstance(noise_inputs, bool):
+        raise ValueError(f"period_map: noise_inputs must be True or False, got {noise_inputs!r}")
+    sensed = bool(d) or noise_inputs
+    if sensed:  # the sensor inside the controller: its delay line in z, w a leaf
+        controller = Sensed.around(controller, arm.dof, slow_every, d)
     h_s = float(h_fast) * slow_every
     cfg = dict(settings, t1=h_s, h_fast=float(h_fast), slow_every=slow_every, hold=hold,
                rtol=rtol, atol=atol, max_steps=max_steps)
@@ -176,23 +213,25 @@ def period_map(arm, controller, reference, *, h_fast: float, slow_every: int = 1
     signs = np.where(np.arange(z.size) % 2 == 0, 1.0, -1.0)
 
     def evaluate(z):
-        d = step * np.maximum(1.0, np.abs(z)) * signs
-        outs = [_map_and_jacobian(arm, model, controller, reference, jnp.asarray(z + s * d),
-                                  held, frozen) for s in (0, 1, -1)]
-        bad = [int(o[3]) for o in outs if int(o[3]) != 0]
+        dz = step * np.maximum(1.0, np.abs(z)) * signs
+        outs = [_map_and_jacobian(arm, model, controller, reference, jnp.asarray(z + s * dz),
+                                  held, frozen, noise_inputs) for s in (0, 1, -1)]
+        bad = [int(o[4]) for o in outs if int(o[4]) != 0]
         if bad:
             raise RuntimeError(f"period_map: the period's simulation failed (status {bad[0]}); "
                                f"raise max_steps or check the loop")
-        J = 0.5 * (np.asarray(outs[1][1]) + np.asarray(outs[2][1]))
-        return np.asarray(outs[0][0]), J, int(outs[1][2])
+        mean = lambda i: 0.5 * (np.asarray(outs[1][i]) + np.asarray(outs[2][i]))  # noqa: E731
+        return np.asarray(outs[0][0]), mean(1), mean(2) if noise_inputs else None, \
+            int(outs[1][3])
 
-    Pz, J, steps = evaluate(z)
+    Pz, J, G, steps = evaluate(z)
     residual = float(np.abs(Pz - z).max())
     for _ in range(newton_steps):
         if residual <= tolerance:
             break
         z = z - np.linalg.solve(J - np.eye(z.size), Pz - z)
-        Pz, J, steps = evaluate(z)
+        Pz, J, G, steps = evaluate(z)
         residual = float(np.abs(Pz - z).max())
     return PeriodMap(jacobian=J, z=z, residual=residual, n=n,
-                     unravel=lambda w: eqx.combine(unravel(jnp.asarray(w)), rest), steps=steps)
+                     unravel=lambda w: eqx.combine(unravel(jnp.asarray(w)), rest), steps=steps,
+                     delay=d, noise_jacobian=G)

@@ -37,6 +37,7 @@ from .backstepping import backstepping_dissipation as backstepping_dissipation
 from .backstepping import backstepping_lyapunov as backstepping_lyapunov
 from .computed_torque import ComputedTorqueController as ComputedTorqueController
 from .computed_torque import ComputedTorqueHeld as ComputedTorqueHeld
+from .estimated import Estimated as Estimated
 from .pd import PDController as PDController
 from .pd import gravity_and_tip as gravity_and_tip
 from .protocol import Controller as Controller
