@@ -57,6 +57,18 @@ def _mixed_actuation():
     ])
 
 
+def test_one_point_rule_is_exact_for_offsets_constant_in_each_piece():
+    from soro_spt.actuation.routing import path_lengths_and_gradients
+
+    arm, act = ss.tendon_arm(3)
+    q = ss.rest_strain(arm) + 0.4 * jax.random.normal(jax.random.PRNGKey(5), (arm.dof,))
+    offsets, mask, _ = act._paths(arm)
+    one = path_lengths_and_gradients(arm, q, offsets, mask, constant=True)
+    full = path_lengths_and_gradients(arm, q, offsets, mask, constant=False)
+    for a, b in zip(one, full):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-13, atol=1e-16)
+
+
 def test_matrix_is_the_scaled_length_gradient():
     arm = ss.paper_arm(3)
     act = _mixed_actuation()

@@ -107,8 +107,13 @@ class Actuation(eqx.Module):
     def lengths_and_matrix(self, arm: Arm, q):
         """``(l(q) (m,), B(q) (6N, m))`` from one evaluation of the paths."""
         offsets, mask, scale = self._paths(arm)
-        lengths, grad = path_lengths_and_gradients(arm, q, offsets, mask)
+        lengths, grad = path_lengths_and_gradients(arm, q, offsets, mask, self._constant)
         return lengths, grad.T * scale[None, :]
+
+    @property
+    def _constant(self) -> bool:
+        """Every offset constant within each piece (static, from the shapes)."""
+        return all(a.offset.ndim < 3 for a in self.actuators)
 
     def lengths(self, arm: Arm, q) -> jax.Array:
         """The actuators' path lengths ``l(q)`` (m,), in m."""
@@ -130,5 +135,6 @@ class Actuation(eqx.Module):
         """``-sum_k c_k a_k l_k(q)``: with constant efforts, ``u = -dW/dq``, so
         ``KE + PE + W`` is conserved without dissipation (tendons: ``+sum T_k l_k``)."""
         offsets, mask, scale = self._paths(arm)
-        lengths, _ = path_lengths_and_gradients(arm, check_strain(arm, q), offsets, mask)
+        lengths, _ = path_lengths_and_gradients(arm, check_strain(arm, q), offsets, mask,
+                                                self._constant)
         return -jnp.sum(scale * a * lengths)

@@ -36,14 +36,17 @@ def _cross(a, b):
                       a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], -1)
 
 
-def path_lengths_and_gradients(arm: Arm, q, offsets, mask):
+def path_lengths_and_gradients(arm: Arm, q, offsets, mask, constant: bool = False):
     """Lengths ``(m,)`` and gradients ``dl/dq`` ``(m, 6N)`` of ``m`` paths (module docstring).
 
     ``offsets`` ``(m, N, 2, 2)``: per path and piece, ``(y, z)`` at the piece's start and
     end; ``mask`` ``(m, N)``: 1 on the pieces the path runs through, 0 elsewhere.
+    ``constant`` (static): every offset is constant within each piece, so the integrands
+    are constant along it and one point is exact (the cost of an actuated forward
+    dynamics evaluation: docs/actuation.md).
     """
     N = arm.num_pieces
-    s, w = gauss_legendre(arm.quadrature_points)
+    s, w = (np.array([0.5]), np.array([1.0])) if constant else gauss_legendre(arm.quadrature_points)
     s = jnp.asarray(s, offsets.dtype)
     lengths = arm.lengths  # (N,)
     xi = q.reshape(N, 6)
