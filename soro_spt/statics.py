@@ -1,13 +1,10 @@
 r"""Static equilibrium of a PCS arm: ``s(q, 0) + u = 0``.
 
-``s(q, 0)`` (:func:`soro_spt.noncontrol_forces` at rest) is the sum of the
-elastic force ``-K (q - q*)``, gravity/buoyancy ``Q_g(q)`` and the dead tip
-load ``Q_tip(q)``; ``u`` is a constant generalised (control) force, to which an
-:class:`~soro_spt.actuation.Actuation` with constant efforts ``a`` adds ``B(q) a``
-(tendons and chambers: the force depends on the shape, and stays the gradient of
-a potential, ``-sum_k c_k a_k l_k(q)``). With
-``lambda`` in ``(0, 1]`` scaling every load (``arm.gravity``, hence weight and
-buoyancy, ``arm.tip_force``, ``u`` and the efforts), the loaded problem is
+``s(q, 0)`` (:func:`soro_spt.noncontrol_forces` at rest): elastic, gravity/buoyancy and
+dead tip load; ``u``: a constant generalised force, plus ``B(q) a`` of constant efforts
+of an :class:`~soro_spt.actuation.Actuation` (still the gradient of a potential,
+:mod:`soro_spt.loads`). With ``lambda`` in ``(0, 1]`` scaling every load, the loaded
+problem is
 
     r(q; lambda) = K^{-1} (s_lambda(q, 0) + lambda u) = 0,
 
@@ -37,7 +34,7 @@ converged one doubles the next increment. The search is one ``lax.while_loop``
 (``jit`` and ``vmap`` work; one Newton solver is compiled).
 
 **Derivatives** (forward and reverse mode, with respect to every array leaf of the
-:class:`~soro_spt.Arm` and to ``u``) come from the implicit function theorem at the
+:class:`~soro_spt.Arm`, ``u``, the efforts and the actuation) come from the implicit function theorem at the
 returned root, ``dq/dp = -(dr/dq)^{-1} dr/dp`` (a custom JVP; one LU solve of the
 assembled ``dr/dq``, no run-time check, so no host callback), not from the iterations.
 """
@@ -53,8 +50,8 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
-from .arm import Arm, rest_strain
-from .dynamics import noncontrol_forces
+from .arm import Arm, concrete, rest_strain
+from .loads import StaticLoad, checked_load, static_force
 from .kinematics import check_strain
 
 __all__ = ["equilibrium", "EquilibriumError", "EquilibriumInfo"]
@@ -87,30 +84,10 @@ class EquilibriumInfo(eqx.Module):
     newton_steps: jax.Array
 
 
-def _loaded(arm: Arm, lam):
-    """``arm`` with gravity (hence weight and buoyancy) and the tip load scaled by ``lam``."""
-    return eqx.tree_at(lambda a: (a.gravity, a.tip_force), arm, (lam * arm.gravity, lam * arm.tip_force))
-
-
-class _Load(eqx.Module):
-    """The applied load: a constant generalised force ``u`` plus, with an actuation, the
-    force ``B(q) a`` of constant efforts ``a`` (it depends on ``q``)."""
-
-    u: jax.Array
-    actuation: object = None
-    efforts: jax.Array | None = None
-
-    def force(self, arm, q):
-        if self.actuation is None:
-            return self.u
-        return self.u + self.actuation.forces(arm, q, self.efforts)
-
-
 def _residual(q, args):
     """``r(q; lambda) = K^{-1} (s_lambda(q, 0) + lambda u(q))``, (6N,)."""
     arm, load, lam = args
-    return (noncontrol_forces(_loaded(arm, lam), q, jnp.zeros_like(q)) + lam * load.force(arm, q)) \
-        / arm.stiffness
+    return static_force(arm, load, lam, q) / arm.stiffness
 
 
 def _scales(arm: Arm):
@@ -127,9 +104,7 @@ def _newton_residual(y, args):
     """
     arm, load, lam = args
     D, k = _scales(arm)
-    q = y / D
-    return -(noncontrol_forces(_loaded(arm, lam), q, jnp.zeros_like(q)) + lam * load.force(arm, q)) \
-        / (D * k)
+    return -static_force(arm, load, lam, y / D) / (D * k)
 
 
 class _Options(eqx.Module):
@@ -223,20 +198,6 @@ def _info(arm, load, q, search: _Search) -> EquilibriumInfo:
 _info_jit = eqx.filter_jit(_info)
 
 
-def _check_actuation(actuation, arm):
-    from .actuation import Actuation  # soro_spt.actuation's inverse statics import this module
-
-    if not isinstance(actuation, Actuation):
-        raise ValueError(f"actuation must be a soro_spt.actuation.Actuation, got "
-                         f"{type(actuation).__name__}")
-    actuation.check(arm)
-
-
-def _known(x):
-    """``x`` as a NumPy array when its value is known now (eager), else ``None`` (traced)."""
-    return None if isinstance(x, jax.core.Tracer) else np.asarray(x)
-
-
 def _positive(name, value, integer=False, upper=None):
     kind = "an integer" if integer else "a number"
     ok = isinstance(value, (int, np.integer)) if integer else isinstance(value, (int, float, np.floating, np.integer))
@@ -269,10 +230,8 @@ def equilibrium(arm: Arm, u=None, *, actuation=None, efforts=None, q0=None, rtol
     - ``arm``: the :class:`~soro_spt.Arm`; gravity/buoyancy and ``arm.tip_force`` are the loads.
     - ``u``: constant generalised force (6N,), default 0 (units of ``s``: N m and N).
     - ``actuation``, ``efforts``: an :class:`~soro_spt.actuation.Actuation` and constant
-      efforts ``a`` (m,) (tensions in N, pressures in Pa), whose force ``B(q) a`` depends on
-      the shape; both or neither. The efforts are not clipped to the actuation's bounds
-      (an equilibrium of any efforts can be asked for); derivatives reach them and the
-      actuation's leaves (offsets, areas).
+      efforts ``a`` (m,), not clipped to its bounds; both or neither (derivatives reach
+      the efforts and the actuation's offsets and areas).
     - ``q0``: initial guess (6N,), default ``rest_strain(arm)``.
     - ``rtol``, ``atol``: a Newton solve stops when, in the scaled variables of the module
       docstring, the step ``|dy_i| < atol + rtol |y_i|`` and the residual ``|rho_i| < atol``
@@ -305,15 +264,10 @@ def equilibrium(arm: Arm, u=None, *, actuation=None, efforts=None, q0=None, rtol
     if not isinstance(arm, Arm):
         raise TypeError(f"arm must be a soro_spt.Arm, got {type(arm).__name__}")
     u = jnp.zeros(arm.dof) if u is None else check_strain(arm, u, "u")
-    if (actuation is None) != (efforts is None):
-        given = "actuation" if efforts is None else "efforts"
-        raise ValueError(f"equilibrium takes actuation and efforts together, got {given} only")
-    if actuation is not None:
-        _check_actuation(actuation, arm)
-        efforts = actuation.check_efforts(efforts, "efforts")
+    load = checked_load(arm, u, actuation, efforts, "equilibrium")
     q0 = rest_strain(arm) if q0 is None else check_strain(arm, q0, "q0")
     for name, value in (("u", u), ("q0", q0)):
-        v = _known(value)
+        v = concrete(value)
         if v is not None and not np.all(np.isfinite(v)):
             raise ValueError(f"{name} must be finite, got {v.tolist()}")
     _positive("rtol", rtol)
@@ -327,9 +281,9 @@ def equilibrium(arm: Arm, u=None, *, actuation=None, efforts=None, q0=None, rtol
     dtype = jnp.result_type(float)
     opt = _Options(float(rtol), float(atol), int(max_steps), stable,
                    jnp.asarray(max_load_steps, jnp.int32), jnp.asarray(min_load_step, dtype))
-    load = _Load(u.astype(dtype), actuation, None if efforts is None else efforts.astype(dtype))
+    load = StaticLoad(u.astype(dtype), load.actuation, load.efforts)
     q, search = _equilibrium(arm, load, q0.astype(dtype), opt)
-    converged = _known(search.converged)
+    converged = concrete(search.converged)
     info = None
     if converged is not None:  # eager: the outcome is known here
         if return_info or (throw and not converged):

@@ -46,7 +46,8 @@ if os.environ.get("SORO_SPT_TEST_CACHE", "1") != "0":
 #: The files whose tests take longest (mostly compilation), heaviest first. pytest-xdist's
 #: ``--dist loadfile`` hands whole files to the workers in collection order, so running
 #: these first keeps one worker from finishing a long file alone at the end.
-HEAVY_FIRST = ("test_closed_loop_gradients.py", "test_simulate.py", "test_controllers.py",
+HEAVY_FIRST = ("test_closed_loop_gradients.py", "test_actuation.py", "test_simulate.py",
+               "test_controllers.py", "test_noise_delay.py", "test_reference_tendon.py",
                "test_articulated.py", "test_realism.py", "test_statics.py", "test_rates.py",
                "test_experiments.py", "test_fast_path.py", "test_stiff.py", "test_transforms.py",
                "test_control.py", "test_closed_loop_sweeps.py", "test_scheduled.py",

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..arm import Arm, concrete
 from ..kinematics import check_strain
-from .actuators import _Routed
+from .actuators import RoutedPath
 from .routing import path_lengths_and_gradients, span_mask
 
 __all__ = ["Actuation"]
@@ -58,7 +58,7 @@ class Actuation(eqx.Module):
         if not actuators:
             raise ValueError("Actuation.actuators must hold at least one Tendon or Chamber, got none")
         for k, act in enumerate(actuators):
-            if not isinstance(act, _Routed):
+            if not isinstance(act, RoutedPath):
                 raise ValueError(f"Actuation.actuators[{k}] must be a Tendon or a Chamber, got "
                                  f"{type(act).__name__}")
         m = len(actuators)

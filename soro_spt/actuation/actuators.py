@@ -21,7 +21,7 @@ import numpy as np
 
 from ..arm import as_float_array, concrete
 
-__all__ = ["Tendon", "Chamber"]
+__all__ = ["Tendon", "Chamber", "RoutedPath"]
 
 
 def _as_pieces(pieces):
@@ -53,7 +53,7 @@ def _check_finite(owner, name, value):
         raise ValueError(f"{owner}.{name} must be finite, got {v.tolist()}")
 
 
-class _Routed(eqx.Module):
+class RoutedPath(eqx.Module):
     """A path at ``offset`` through ``pieces`` (see :class:`Tendon`)."""
 
     offset: jax.Array = eqx.field(converter=as_float_array)
@@ -112,7 +112,7 @@ class _Routed(eqx.Module):
         raise NotImplementedError
 
 
-class Tendon(_Routed):
+class Tendon(RoutedPath):
     r"""A tendon (cable) routed at a body-frame ``offset`` (m) through ``pieces``.
 
     - ``offset``: ``(2,)``, the ``(y, z)`` offset from the centreline on every piece it
@@ -133,7 +133,7 @@ class Tendon(_Routed):
         return -jnp.ones((), self.offset.dtype)
 
 
-class Chamber(_Routed):
+class Chamber(RoutedPath):
     r"""A pneumatic chamber of effective ``area`` (m^2) at a body-frame ``offset`` (m).
 
     ``offset`` and ``pieces`` as for :class:`Tendon`. Its effort is the pressure ``p``
