@@ -31,7 +31,8 @@ from ..statics import EquilibriumError, equilibrium
 from .actuation import Actuation
 from .bounded_lsq import bounded_lstsq
 
-__all__ = ["efforts_for_shape", "efforts_for_tip", "ShapeEfforts", "TipEfforts"]
+__all__ = ["efforts_for_shape", "efforts_for_tip", "holding_efforts", "ShapeEfforts",
+           "TipEfforts"]
 
 
 class ShapeEfforts(NamedTuple):
@@ -71,8 +72,11 @@ def _check(arm, actuation):
     actuation.check(arm)
 
 
-@eqx.filter_jit
-def _shape_efforts(arm, actuation, q, weights):
+def holding_efforts(arm, actuation, q, weights=None) -> ShapeEfforts:
+    """:func:`efforts_for_shape` without its checks, traceable (for controllers that
+    re-solve it inside the loop); ``weights`` default ``1 / K``."""
+    if weights is None:
+        weights = 1.0 / arm.stiffness
     s = noncontrol_forces(arm, q, jnp.zeros_like(q))
     B = actuation.matrix(arm, q)
     fit = bounded_lstsq(weights[:, None] * B, -weights * s, actuation.lower, actuation.upper)
@@ -92,7 +96,10 @@ def efforts_for_shape(arm: Arm, actuation: Actuation, q_target, *, weights=None)
     c = concrete(w)
     if c is not None and not (np.all(np.isfinite(c)) and np.all(c > 0)):
         raise ValueError(f"weights must be finite and > 0, got {c.tolist()}")
-    return _shape_efforts(arm, actuation, q.astype(jnp.result_type(float)), w)
+    return _holding_efforts(arm, actuation, q.astype(jnp.result_type(float)), w)
+
+
+_holding_efforts = eqx.filter_jit(holding_efforts)
 
 
 def _tip_of(arm, actuation, a, q0):

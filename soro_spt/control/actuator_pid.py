@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..arm import as_float_array, concrete
-from ..dynamics import noncontrol_forces
+from ..actuation.inverse_statics import holding_efforts
 from ..energies import potential_energy
 from .protocol import Controller
 
@@ -73,13 +73,8 @@ def target_efforts(arm, actuation, q_target):
     """``(a*, y*)``: the admissible efforts that best hold ``q_target`` on ``arm``
     (weighted by ``1/K``, :func:`~soro_spt.actuation.efforts_for_shape`) and the collocated
     outputs there."""
-    from ..actuation.bounded_lsq import bounded_lstsq
-
-    s = noncontrol_forces(arm, q_target, jnp.zeros_like(q_target))
-    lengths, B = actuation.lengths_and_matrix(arm, q_target)
-    w = 1.0 / arm.stiffness
-    a = bounded_lstsq(w[:, None] * B, -w * s, actuation.lower, actuation.upper).x
-    return a, _signs(actuation) * lengths
+    a = holding_efforts(arm, actuation, q_target).efforts
+    return a, _signs(actuation) * actuation.lengths(arm, q_target)
 
 
 def _signs(actuation):
