@@ -35,9 +35,12 @@ def strain_error(sol, reference) -> jax.Array:
     return jnp.max(jnp.abs(sol.q - q_d), -1)
 
 
-def settling_time(sol, reference, band: float = 0.02, min_dwell: float = 0.0) -> jax.Array:
+def settling_time(sol, reference, band: float = 0.02, min_dwell: float = 0.0,
+                  floor=0.0) -> jax.Array:
     r"""First sample time after which ``max_i |q_i - q^d_i|`` stays below
-    ``band * max_i |q^d_i(0) - q_i(0)|`` until the end of the run; ``nan`` if the last
+    ``max(band * max_i |q^d_i(0) - q_i(0)|, floor)`` until the end of the run (``floor``:
+    the error level that noise alone keeps, e.g. three times the predicted noise floor:
+    :func:`soro_spt.analysis.settling_time`; 0 without noise); ``nan`` if the last
     sample is outside, if the run stays inside for less than ``min_dwell`` seconds
     after that time (an oscillation passing through the band near the end of the
     horizon is not settling), or if the run failed (``sol.status != 0``).
@@ -47,7 +50,7 @@ def settling_time(sol, reference, band: float = 0.02, min_dwell: float = 0.0) ->
     """
     err = strain_error(sol, reference)
     q_d0 = reference(sol.ts[0])[0]
-    threshold = band * jnp.max(jnp.abs(q_d0 - sol.q[0]))
+    threshold = jnp.maximum(band * jnp.max(jnp.abs(q_d0 - sol.q[0])), floor)
     outside = err > threshold
     idx = jnp.arange(err.shape[0])
     last = jnp.max(jnp.where(outside, idx, -1))

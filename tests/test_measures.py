@@ -59,6 +59,28 @@ def test_finished_run_is_measured():
     assert float(J) == pytest.approx(float(_j(sol.ts, sol.q, sol.qd, sol.u, **W)), rel=1e-13)
 
 
+def test_noise_floor_widens_the_settling_band():
+    """A decay to a noise floor: e = 0.4 exp(-3t) + a floor f; the 2 % band (0.008) never
+    holds when f > 0.008, and the widened band max(2 % e0, 3 f) is first held from the
+    closed-form time on."""
+    from soro_spt import analysis
+
+    sol = _decaying()
+    e0 = 0.4 * jnp.cos(jnp.arange(6 * PIECES))
+    f = 0.01  # above the 2 % band of the initial error (0.008)
+    noisy = Run(sol.ts, sol.q + f * jnp.sign(e0) * jnp.cos(37.0 * sol.ts)[:, None] ** 2,
+                sol.qd, sol.u, sol.status)
+    assert np.isnan(float(analysis.settling_time(noisy, REF)))
+    # max|e| = 0.4 e^{-3t} + f cos^2(37 t) < 3 f from 0.4 e^{-3t} <= 2 f: t = ln(20)/3 = 0.9986 s
+    t = float(analysis.settling_time(noisy, REF, min_dwell=0.0, floor=f))
+    assert 0.95 < t <= 1.0
+    # without a floor above the band the rule is unchanged
+    assert float(analysis.settling_time(sol, REF, min_dwell=0.0, floor=1e-4)) == pytest.approx(
+        float(measures.settling_time(sol, REF)), abs=1e-12)
+    with pytest.raises(ValueError, match="floor must be a number >= 0"):
+        analysis.settling_time(sol, REF, floor=-1.0)
+
+
 @pytest.mark.parametrize("status", [1, 2, 3])
 def test_failed_run_has_no_measures(status):
     ok, bad = _decaying(), _decaying(status)  # the same samples, only the status differs

@@ -1,7 +1,8 @@
 """The measures every experiment reports, under one settling rule.
 
 :func:`settling_time` (inside ``SETTLING_BAND`` of the initial error until the end, for
-at least ``SETTLING_MIN_DWELL`` s), :func:`peak_torque`, :func:`metrics` (the three in
+at least ``SETTLING_MIN_DWELL`` s; with measurement noise the band is widened to
+``SETTLING_FLOOR_FACTOR`` times the predicted noise floor where that is larger), :func:`peak_torque`, :func:`metrics` (the three in
 pure JAX, to compute inside a compiled run or a sweep member) and :func:`run_row` (the
 numbers of one concrete run, for tables and JSON).
 """
@@ -12,9 +13,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import measures
+from ..arm import concrete
 from ..simulate import STATUS_MESSAGES
 
-__all__ = ["SETTLING_BAND", "SETTLING_MIN_DWELL", "settling_time", "peak_torque", "metrics",
+__all__ = ["SETTLING_BAND", "SETTLING_MIN_DWELL", "SETTLING_FLOOR_FACTOR", "settling_time", "peak_torque", "metrics",
            "run_row", "evaluation_weights", "time_to", "wall_to", "steps_to"]
 
 #: The settling rule of every experiment: inside ``SETTLING_BAND`` times the initial
@@ -22,9 +24,18 @@ __all__ = ["SETTLING_BAND", "SETTLING_MIN_DWELL", "settling_time", "peak_torque"
 #: (an oscillation passing through the band near the end is not settling).
 SETTLING_BAND = 0.02
 SETTLING_MIN_DWELL = 2.0
+#: With measurement noise the error never enters a band below its noise floor: the band
+#: is ``max(SETTLING_BAND * e0, SETTLING_FLOOR_FACTOR * floor)``, ``floor`` the predicted
+#: stationary mean of ``max_i |q_i - q^d_i|`` (:func:`soro_spt.analysis.noise_floor`,
+#: ``final_error``).
+SETTLING_FLOOR_FACTOR = 3.0
 
 
-def _check_rule(band, min_dwell):
+def _check_rule(band, min_dwell, floor=0.0):
+    c = concrete(jnp.asarray(floor))
+    if c is not None and not (np.ndim(c) == 0 and np.isfinite(c) and c >= 0):
+        raise ValueError(f"floor must be a number >= 0 (the predicted noise floor, strain), "
+                         f"got {floor!r}")
     if not (isinstance(band, (int, float)) and 0 < band < 1):
         raise ValueError(f"band must be a number in (0, 1) (a fraction of the initial "
                          f"error), got {band!r}")
@@ -40,19 +51,21 @@ def _check_solution(sol, who):
 
 
 def settling_time(sol, reference, band: float = SETTLING_BAND,
-                  min_dwell: float = SETTLING_MIN_DWELL):
+                  min_dwell: float = SETTLING_MIN_DWELL, floor=0.0):
     """:func:`soro_spt.measures.settling_time` under the experiments' rule (pure JAX).
 
     **Arguments:** ``sol``: a :class:`~soro_spt.Solution`; ``reference``: its set point;
     ``band``: the fraction of the initial error; ``min_dwell``: seconds inside the band
-    at the end at least.
+    at the end at least; ``floor``: the predicted noise floor (strain; 0 without noise):
+    the band is at least ``SETTLING_FLOOR_FACTOR * floor``.
 
     **Returns:** the first time after which the error stays inside the band to the end
     (``nan`` if never, if not for ``min_dwell`` s, or for a failed run).
     """
     _check_solution(sol, "settling_time")
-    _check_rule(band, min_dwell)
-    return measures.settling_time(sol, reference, band, min_dwell)
+    _check_rule(band, min_dwell, floor)
+    return measures.settling_time(sol, reference, band, min_dwell,
+                                  SETTLING_FLOOR_FACTOR * jnp.asarray(floor))
 
 
 def peak_torque(sol):
@@ -69,7 +82,7 @@ def peak_torque(sol):
 
 
 def metrics(sol, reference, band: float = SETTLING_BAND,
-            min_dwell: float = SETTLING_MIN_DWELL) -> dict:
+            min_dwell: float = SETTLING_MIN_DWELL, floor=0.0) -> dict:
     """The three numbers every experiment reports of a run (pure JAX: compute them
     inside the compiled simulation rather than compiling each measure on its own).
 
@@ -78,7 +91,7 @@ def metrics(sol, reference, band: float = SETTLING_BAND,
     **Returns:** ``{settling_time, final_error, peak_torque}`` (scalars; ``nan`` settling
     and final error for a failed run).
     """
-    return dict(settling_time=settling_time(sol, reference, band, min_dwell),
+    return dict(settling_time=settling_time(sol, reference, band, min_dwell, floor),
                 final_error=measures.final_error(sol, reference), peak_torque=peak_torque(sol))
 
 
