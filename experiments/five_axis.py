@@ -3,7 +3,8 @@
 10 pieces (paper arm), 6 proximal fast / 4 distal slow, tip load 10 N, Kp = 10,
 Kd = 2, xi^d = [0, pi/3, pi, 0.85, 0.5, pi/4] on every piece (the arm curls about a
 full turn), from the straight rod at rest (experiments/paper.py). Same options,
-rows and figures as ``experiments.two_axis``.
+rows and figures as ``experiments.two_axis``, the digital loop's included: --noise
+Q_STD,QD_STD (--noise-seed), --delay S (whole fast periods), --u-max U.
 
     python -m experiments.five_axis --quick
     python -m experiments.five_axis --controller pd --json out/five_axis/pd.json

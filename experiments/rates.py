@@ -3,6 +3,7 @@ slow period, on a grid of fast periods ``h_f`` and rate ratios ``m = h_s / h_f``
 
     python -m experiments.rates --quick
     python -m experiments.rates --controllers spt pd --holds torque
+    python -m experiments.rates --quick --holds torque --delays 0 1 2
 
 For each controller (experiments/controllers.py, experiment 1's gains on its arm:
 6 pieces, 4 fast / 2 slow, experiments/paper.py) and each hold (``acceleration``:
@@ -20,13 +21,20 @@ the integrator's). One compiled program per controller, hold and grid point (the
 grid is static in the simulator). tests/test_rates.py checks the prediction against
 perturbed simulations.
 
-Rows (--json): controller, hold, h_fast, slow_every, h_slow, spectral_radius, stable,
-dominant eigenvalue, fixed-point residual. Figure: --out/rates.png, one panel per controller and hold, the
-radius as colour and its level 1 as a black contour. Docs: docs/sampled_data.md.
+``--delays K ...`` (default 0): measurement delays in fast periods, one map each
+(period_map's ``delay=``, the delay line in the state). The digital loop's other
+options (--noise, --u-max) do not apply: the map is deterministic, at the target.
+
+Rows (--json): controller, hold, h_fast, slow_every, h_slow, delay (fast periods),
+spectral_radius, stable, dominant eigenvalue, fixed-point residual. Figure:
+--out/rates.png (delay 0; rates_delay<K>.png for the others), one panel per controller
+and hold, the radius as colour and its level 1 as a black contour. Docs:
+docs/sampled_data.md.
 """
 
 from __future__ import annotations
 
+import itertools
 import os
 import time
 
@@ -64,10 +72,14 @@ def _parse(argv):
     ap.add_argument("--slow-every", type=cli.positive_int, nargs="+", default=None,
                     metavar="M", help="rate ratios h_s / h_f (default "
                                       f"{' '.join(str(m) for m in SLOW_EVERY)})")
+    ap.add_argument("--delays", type=cli.nonnegative_int, nargs="+", default=[0], metavar="K",
+                    help="measurement delays in fast periods, integers >= 0, one map each "
+                         "(default 0)")
     a = ap.parse_args(argv)
     a.controllers = a.controllers or list(QUICK_CONTROLLERS if a.quick else names)
     a.h_fast = sorted(set(a.h_fast or (QUICK_H_FAST if a.quick else H_FAST)))
     a.slow_every = sorted(set(a.slow_every or (QUICK_SLOW_EVERY if a.quick else SLOW_EVERY)))
+    a.delays = sorted(set(a.delays))
     return a
 
 
@@ -89,44 +101,47 @@ def _main(argv):
     for name in a.controllers:
         ctrl = controllers.make(name, CONFIG, partition)
         t0 = time.perf_counter()
-        for hold in a.holds:
-            for h in a.h_fast:
-                for m in a.slow_every:
-                    with cli.compiling(f"{name}, {hold} hold, h_f = {h:g} s, m = {m}: the "
-                                       f"one-period map"):
-                        pm = period_map(arm, ctrl, reference, h_fast=h, slow_every=m,
-                                        hold=hold)
-                    rho, lam = spectral_radius(pm.jacobian)
-                    rows.append(dict(controller=name, hold=hold, h_fast=h, slow_every=m,
-                                     h_slow=h * m, spectral_radius=rho, stable=rho < 1,
-                                     eigenvalue=[lam.real, lam.imag],
-                                     fixed_point_residual=pm.residual))
+        for hold, h, m, d in itertools.product(a.holds, a.h_fast, a.slow_every, a.delays):
+            late = f", delay {d} periods" if d else ""
+            with cli.compiling(f"{name}, {hold} hold, h_f = {h:g} s, m = {m}{late}: the "
+                               f"one-period map"):
+                pm = period_map(arm, ctrl, reference, h_fast=h, slow_every=m, hold=hold,
+                                delay=d * h)
+            rho, lam = spectral_radius(pm.jacobian)
+            rows.append(dict(controller=name, hold=hold, h_fast=h, slow_every=m, h_slow=h * m,
+                             delay=d, spectral_radius=rho, stable=rho < 1,
+                             eigenvalue=[lam.real, lam.imag], fixed_point_residual=pm.residual))
         timings[name] = time.perf_counter() - t0
-        print(f"{name}: {len(a.holds) * len(a.h_fast) * len(a.slow_every)} grid points in "
-              f"{cli.fmt(timings[name])} s", flush=True)
+        points = len(a.holds) * len(a.h_fast) * len(a.slow_every) * len(a.delays)
+        print(f"{name}: {points} grid points in {cli.fmt(timings[name])} s", flush=True)
     wall = time.perf_counter() - t_all
     from soro_spt import plotting
 
     shown = [dict(r, radius=plotting.radius_label(r["spectral_radius"]),
                   verdict="stable" if r["stable"] else "unstable") for r in rows]
     print(cli.table(shown, [("controller", "ctrl"), ("hold", "hold"), ("h_fast", "h_f (s)"),
-                            ("slow_every", "m"), ("radius", "radius"), ("verdict", ""),
+                            ("slow_every", "m"), ("delay", "delay"), ("radius", "radius"),
+                            ("verdict", ""),
                             ("fixed_point_residual", "fixed-point residual")]))
     figs = []
     if not a.no_figures:
-        figs.append(plotting.spectral_radius_map(rows, os.path.join(a.out, "rates.png")))
-        print("figure:", figs[0])
+        for d in a.delays:
+            fname = "rates.png" if d == 0 else f"rates_delay{d}.png"
+            figs.append(plotting.spectral_radius_map([r for r in rows if r["delay"] == d],
+                                                     os.path.join(a.out, fname)))
+        print("figures:" if len(figs) > 1 else "figure:", ", ".join(figs))
     print(f"wall time {cli.fmt(wall)} s")
     records.write_json(
         a.json, experiment="rates", command=records.command_line("experiments.rates", argv),
         config=dict(arm="paper", pieces=CONFIG["pieces"], fast=CONFIG["fast"],
                     kp=CONFIG["kp"], kd=CONFIG["kd"], strain=list(CONFIG["strain"]),
                     controllers=a.controllers, holds=a.holds, h_fast=a.h_fast,
-                    slow_every=a.slow_every,
+                    slow_every=a.slow_every, delays=a.delays,
                     method="soro_spt.analysis.period_map: jax.jacfwd through one slow "
                            "period of soro_spt.simulate, two-sided about the fixed point",
                     target="q = q^d, qd = 0, held after one slow period of samples there"),
-        units={"fixed_point_residual": "max |P(z) - z| (state and held values)"},
+        units={"fixed_point_residual": "max |P(z) - z| (state and held values)",
+               "delay": "fast periods (of the row's h_fast)"},
         rows=rows, wall_time=wall, timings=timings, figures=figs)
     if a.json:
         print("json:", a.json)

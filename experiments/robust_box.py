@@ -21,6 +21,10 @@ radius of the linearised closed loop over one slow period at its fixed point nex
 the target (soro_spt.analysis.period_map: the Jacobian of one period of ``simulate``
 in (q, qd, held values) by ``jax.jacfwd``; the integral states at their fixed point
 for the member's model), instead of the runs.
+
+The digital loop: ``--noise Q_STD,QD_STD`` (``--noise-seed``; the same noise for every
+member), ``--delay S`` (whole fast periods), ``--u-max U`` (torque saturation);
+``--spectral-radius`` takes the delay and the saturation (its map is noise-free).
 """
 
 from __future__ import annotations
@@ -71,6 +75,7 @@ def _arguments():
     ap.add_argument("--spectral-radius", action="store_true",
                     help="spectral radius of the linearised one-slow-period map at the target "
                          "(torque hold) instead of the runs")
+    cli.add_digital(ap)
     return ap
 
 
@@ -98,8 +103,9 @@ OUTPUTS = ("settling_time", "final_error", "peak_torque", "status", "peak_error"
            "failure_time")
 
 
-def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every):
-    """All members as one vmapped batch: ``(per-member numbers as arrays, wall times)``."""
+def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every, **digital):
+    """All members as one vmapped batch: ``(per-member numbers as arrays, wall times)``.
+    ``digital``: simulate's ``noise=``, ``delay=``, ``u_max=`` (the same for every member)."""
     import equinox as eqx
     import jax
     import jax.numpy as jnp
@@ -116,7 +122,7 @@ def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every):
     def member(delta, numbers):  # numeric gains traced: one executable for any values
         out = model_error_run(arm, ref, cfg["pieces"], delta, lambda model: _controller(
             name, cfg, partition, dict(choices, **numbers), model), t1=t1, h_fast=h_fast,
-            slow_every=slow_every, hold=hold, **SOLVER)
+            slow_every=slow_every, hold=hold, **SOLVER, **digital)
         return {k: out[k] for k in OUTPUTS}
 
     fn = eqx.filter_jit(eqx.filter_vmap(member, in_axes=(0, None)))
@@ -130,10 +136,10 @@ def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every):
     return out, compile_time, time.perf_counter() - t0
 
 
-def spectral_radii(name, cfg, deltas, gains, *, h_fast, slow_every):
+def spectral_radii(name, cfg, deltas, gains, *, h_fast, slow_every, **settings):
     """Spectral radius of the one-slow-period map at its fixed point next to the target,
     torque held, per member (:func:`soro_spt.analysis.period_map`: the integral states
-    at their fixed point for the member's model)."""
+    at their fixed point for the member's model; ``settings``: its ``delay=``, ``u_max=``)."""
     from soro_spt.analysis import model_arm, period_map
 
     arm, partition, ref = paper.setup(cfg)
@@ -142,7 +148,7 @@ def spectral_radii(name, cfg, deltas, gains, *, h_fast, slow_every):
         model = model_arm(cfg["pieces"], delta)
         ctrl = _controller(name, cfg, partition, gains, model)
         pm = period_map(arm, ctrl, ref, h_fast=h_fast, slow_every=slow_every, hold="torque",
-                        model=model)
+                        model=model, **settings)
         out.append(dict(spectral_radius=pm.spectral_radius, fixed_point_residual=pm.residual))
     return out
 
@@ -167,6 +173,10 @@ def _main(argv):
     h_fast = a.h_fast or cfg["h_fast"]
     slow_every = a.slow_every or cfg["slow_every"]
     gains = _gains(a.gain)
+    cli.check_digital(a, h_fast=h_fast, t1=a.t1)
+    if a.spectral_radius and a.noise is not None:
+        raise cli.CliError("--spectral-radius linearises the noise-free loop: --noise does "
+                           "not apply (--delay and --u-max do)")
     cli.check_writable(json_path=a.json)
     cli.start_jax(a)
     from experiments import controllers
@@ -182,11 +192,12 @@ def _main(argv):
                   fast=cfg["fast"], strain=list(cfg["strain"]), hold=a.hold, t1=a.t1,
                   h_fast=h_fast, h_slow=h_fast * slow_every, gains=gains, deltas=DELTAS,
                   solver=SOLVER, band=records.SETTLING_BAND,
-                  min_dwell=records.SETTLING_MIN_DWELL)
+                  min_dwell=records.SETTLING_MIN_DWELL, **cli.digital_config(a))
     command = records.command_line(f"experiments.{NAME}", argv)
+    digital = cli.digital_kwargs(a)
     if a.spectral_radius:
         radii = spectral_radii(a.controller, cfg, box, gains, h_fast=h_fast,
-                               slow_every=slow_every)
+                               slow_every=slow_every, **digital)
         rows = [dict(member=n, **{k: v for k, v in d.items()}, **r)
                 for (n, d), r in zip(box, radii)]
         print(cli.table(rows, [("member", "model error"), ("spectral_radius", "rho"),
@@ -195,7 +206,7 @@ def _main(argv):
         return rows
     out, compile_time, run_time = run_box(a.controller, cfg, [d for _, d in box], gains,
                                           hold=a.hold, t1=a.t1, h_fast=h_fast,
-                                          slow_every=slow_every)
+                                          slow_every=slow_every, **digital)
     out = {k: np.asarray(v) for k, v in out.items()}
     rows = []
     for i, (n, d) in enumerate(box):

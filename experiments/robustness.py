@@ -17,6 +17,8 @@ Each parameter is one batched sweep (soro_spt.sweep: every member's model is a
 vmapped leaf; the batches are soro_spt.analysis.error_sweeps, each member
 soro_spt.analysis.model_error_run), one compilation per controller, finished chunks written to
 --out/sweeps/<controller>/<parameter> and reused by a re-run with the same settings.
+The digital loop: --noise Q_STD,QD_STD (--noise-seed; the same noise for every member),
+--delay S (whole fast periods) and --u-max U (torque saturation), recorded in the config.
 
 Rows (--json): controller, parameter ("young", "viscosity", "density", "tip_force" or
 "corner"), errors (the relative errors of the member's model), status (0 ok, else the
@@ -110,6 +112,7 @@ def _parse(argv):
     ap.add_argument("--layout", choices=("auto", "vmap", "map"), default="auto",
                     help="batch layout of soro_spt.sweep (default auto: map on CPUs)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
+    cli.add_digital(ap)
     a = ap.parse_args(argv)
     base = QUICK if a.quick else FULL
     a.controllers = list(dict.fromkeys(a.controllers or names))
@@ -117,6 +120,7 @@ def _parse(argv):
     a.t1 = base["t1"] if a.t1 is None else a.t1
     a.corners = base["corners"] if a.corners is None else a.corners
     cli.check_schedule(a.t1, CONFIG["h_fast"], CONFIG["slow_every"])
+    cli.check_digital(a, h_fast=CONFIG["h_fast"], t1=a.t1)
     return a
 
 
@@ -143,6 +147,10 @@ def _main(argv):
                     max_steps=a.max_steps, band=BAND, min_dwell=MIN_DWELL,
                     nominal=dict(young=110e3, viscosity=3e3, density=2000.0, tip_force=10.0),
                     span=SPAN, corners=CORNERS)
+    digital, digital_kw = cli.digital_config(a), cli.digital_kwargs(a)
+    # The sweeps' metadata names the digital loop only where there is one: the chunks of
+    # an ideal loop written before these options existed stay reusable.
+    loop = dict(digital=digital) if digital_kw else {}
     rows, timings = [], {}
     t_all = time.perf_counter()
     for name in a.controllers:
@@ -150,8 +158,9 @@ def _main(argv):
         nominal_ctrl = controller_for(name, cfg, partition, exact)
         fn = member_function(name, cfg, plant, partition, reference, t1=a.t1,
                              h_fast=cfg["h_fast"], slow_every=cfg["slow_every"],
-                             max_steps=a.max_steps)
-        meta = dict(settings, controller=name, controller_type=type(nominal_ctrl).__name__,
+                             max_steps=a.max_steps, **digital_kw)
+        meta = dict(settings, **loop, controller=name,
+                    controller_type=type(nominal_ctrl).__name__,
                     controller_digest=tree_digest(nominal_ctrl),
                     designed_on_model=_takes_model(name))
         t0 = time.perf_counter()
@@ -198,7 +207,7 @@ def _main(argv):
     records.write_json(
         a.json, experiment="robustness",
         command=records.command_line("experiments.robustness", argv),
-        config=dict(settings, controllers=a.controllers, values=a.values,
+        config=dict(settings, **digital, controllers=a.controllers, values=a.values,
                     corners_included=a.corners, chunk_size=chunk, layout=a.layout),
         units={"errors": "1 (relative error of the controller's model)",
                "failure_time": "s (simulated; start of the failing period)",

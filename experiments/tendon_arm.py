@@ -27,7 +27,9 @@ every target, efforts held at ``h_f`` (default 0.01 s; slow layer every 10), for
 tendon offsets +-10 %: the exact model, singles and the 32 corners) for every chosen
 controller; ``--model KEY=VALUE``: one model member instead. Prints per controller and
 member the targets reached (status 0, tip error <= 1 mm, settled) and the worst numbers;
-JSON ``rows``: one per controller, target and member.
+JSON ``rows``: one per controller, target and member. The digital loop: ``--noise
+Q_STD,QD_STD`` (``--noise-seed``) and ``--delay S`` (whole fast periods); the efforts
+are bounded by the actuators (no ``--u-max``).
 """
 
 from __future__ import annotations
@@ -74,11 +76,7 @@ def build_parser():
     ap.add_argument("--slow-every", type=cli.positive_int, default=10)
     ap.add_argument("--rho", type=cli.positive, default=0.01,
                     help="lqr: the weight of the efforts in its cost (default %(default)s)")
-    ap.add_argument("--noise", default=None, metavar="Q_STD,QD_STD",
-                    help="sensor noise on the sampled strains and strain rates")
-    ap.add_argument("--noise-seed", type=int, default=0)
-    ap.add_argument("--delay", type=float, default=0.0, metavar="S",
-                    help="measurement delay, a whole number of fast periods (s)")
+    cli.add_digital(ap, u_max=False)  # the actuators bound the efforts
     ap.add_argument("--box", action="store_true", help="every member of the model-error box")
     ap.add_argument("--model", action="append", default=[], metavar="KEY=VALUE",
                     help="one model error (young, viscosity, density, tip_force, offset_scale)")
@@ -100,17 +98,7 @@ def _check(args):
     args.efforts = None if args.target_efforts is None else _vector(args.target_efforts,
                                                                     "--target-efforts")
     args.tip = None if args.target_tip is None else _vector(args.target_tip, "--target-tip")
-    args.noise_std = None
-    if args.noise is not None:
-        args.noise_std = _vector(args.noise, "--noise")
-        if len(args.noise_std) != 2 or any(not (v >= 0) or v == float("inf")
-                                           for v in args.noise_std):
-            raise cli.CliError(f"--noise must be two finite numbers >= 0, Q_STD,QD_STD, got "
-                               f"{args.noise!r}")
-    periods = args.delay / args.h_fast
-    if not (args.delay >= 0 and abs(periods - round(periods)) < 1e-9 and args.delay < args.t1):
-        raise cli.CliError(f"--delay must be a whole number of fast periods ({args.h_fast:g} s) "
-                           f"shorter than --t1, got {args.delay!r}")
+    cli.check_digital(args, h_fast=args.h_fast, t1=args.t1)
     if args.tip is not None and len(args.tip) != 3:
         raise cli.CliError(f"--target-tip must be three numbers x,y,z, got {len(args.tip)}")
     if args.efforts is not None and any(a < 0 for a in args.efforts):
@@ -212,12 +200,7 @@ def run(args):
     from soro_spt.analysis import actuated as A
 
     rows, figures = [], []
-    noise = None
-    if args.noise_std is not None:
-        import jax
-
-        noise = soro_spt.Noise(jax.random.key(args.noise_seed), q_std=args.noise_std[0],
-                               qd_std=args.noise_std[1])
+    digital = cli.digital_kwargs(args)
     for n in args.pieces:
         arm, act = _plant(args.actuators, n)
         names, targets = _targets(arm, act, args)
@@ -242,7 +225,7 @@ def run(args):
                     out, qs, us = A.actuated_batch(
                         arm, act, ctrl, targets, t1=args.t1, h_fast=args.h_fast,
                         slow_every=args.slow_every, q0=q0, model=model,
-                        model_actuation=model_act, noise=noise, delay=args.delay)
+                        model_actuation=model_act, **digital)
                 wall = time.perf_counter() - t
                 for k, name in enumerate(names):
                     rows.append(dict(pieces=n, controller=cname, target=name, parameter=member,
@@ -276,7 +259,7 @@ def _write(args, rows):
         f"experiments.{NAME}", args.argv), config=dict(
             actuators=args.actuators, pieces=args.pieces, t1=args.t1, h_fast=args.h_fast,
             slow_every=args.slow_every, seed=args.seed, box=args.box, errors=args.errors,
-            noise=args.noise_std, noise_seed=args.noise_seed, delay=args.delay, rho=args.rho),
+            rho=args.rho, **cli.digital_config(args)),
         rows=rows, units=dict(tip_error="m", peak_effort="N or Pa", min_effort="N or Pa",
                               peak_clip="N or Pa", saturated_fraction="1 (share of samples)"))
 

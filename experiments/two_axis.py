@@ -6,11 +6,14 @@ every piece, from the straight rod at rest (experiments/paper.py). The controlle
 (--controller, experiments/controllers.py; default the multi-rate SPT law,
 h_f = 0.01 s, h_s = 0.1 s) runs on the full plant and, for a controller with a
 fast/slow partition, on the paper's decomposed scheme. --model gives the
-controller a wrong arm (the plant stays the paper's).
+controller a wrong arm (the plant stays the paper's). The digital loop: --noise
+Q_STD,QD_STD (--noise-seed), --delay S (whole fast periods) and --u-max U (torque
+saturation) act on what the controller samples and writes (--hold torque: a digital one).
 
     python -m experiments.two_axis --quick
     python -m experiments.two_axis --controller pd --hold torque --t1 4
     python -m experiments.two_axis --quick --model young=108.9e3 tip_force=0,9,0
+    python -m experiments.two_axis --quick --hold torque --delay 0.02 --noise 1e-4,1e-3
 
 Prints one row per plant (status, settling time, final error, peak torque, steps,
 compile and run time); --json writes them (docs/results.md); figures in --out:
@@ -62,6 +65,7 @@ def arguments(name: str, doc: str, quick_cost: str = QUICK_COST):
     ap.add_argument("--model", nargs="+", default=[], metavar="KEY=VALUE",
                     help="the controller's arm differs from the plant: paper_arm overrides, "
                          "a number or a comma-separated vector (young=108.9e3 tip_force=0,9,0)")
+    cli.add_digital(ap)
     return ap
 
 
@@ -108,20 +112,22 @@ def plants_for(ctrl, quick: bool = False):
 
 
 def simulate_row(arm, ctrl, ref, model_arm, cfg, *, plant="full", hold="acceleration",
-                 what=None, labels=None, **solver):
+                 what=None, labels=None, noise=None, **solver):
     """``soro_spt.simulate`` (``throw=False``) and the run's measures, compiled ahead of
-    time as one executable (kept per configuration) and timed: ``(sol, row)``."""
+    time as one executable (kept per configuration) and timed: ``(sol, row)``.
+    ``noise``: a ``soro_spt.Noise`` (an argument of the executable: any seed and level
+    share it); ``solver``: simulate's other keywords (tolerances, ``delay``, ``u_max``)."""
     import soro_spt
 
     kw = dict(SOLVER, **solver)
     kw.update(t1=cfg["t1"], h_fast=cfg["h_fast"], slow_every=cfg["slow_every"], plant=plant,
               hold=hold)
 
-    def go(arm, ctrl, ref, model):
-        sol = soro_spt.simulate(arm, ctrl, ref, throw=False, model=model, **kw)
+    def go(arm, ctrl, ref, model, noise):
+        sol = soro_spt.simulate(arm, ctrl, ref, throw=False, model=model, noise=noise, **kw)
         return sol, records.metrics(sol, ref)
 
-    (sol, measured), c, r = cli.compiled_run(go, arm, ctrl, ref, model_arm, what=what,
+    (sol, measured), c, r = cli.compiled_run(go, arm, ctrl, ref, model_arm, noise, what=what,
                                              key=("simulate", tuple(sorted(kw.items()))))
     return sol, records.run_row(sol, ref, c, r, measured=measured, **(labels or {}))
 
@@ -209,14 +215,16 @@ def _main(argv, name, config, quick, doc, quick_cost):
         cfg["strain"] = tuple(a.strain)
     model = cli.key_values(a.model)
     cli.check_schedule(cfg["t1"], cfg["h_fast"], cfg["slow_every"])
+    cli.check_digital(a, h_fast=cfg["h_fast"], t1=cfg["t1"])
     cli.check_writable(json_path=a.json, folders=() if a.no_figures else (a.out,))
     jax = cli.start_jax(a)
     t0 = time.perf_counter()
     arm, ctrl, ref, model_arm = build(cfg, a.controller, model)
+    digital = cli.digital_kwargs(a)
     results = {plant: simulate_row(arm, ctrl, ref, model_arm, cfg, plant=plant, hold=a.hold,
                                    what=f"{a.controller.upper()} on the {plant} plant",
                                    labels=dict(controller=a.controller, plant=plant,
-                                               hold=a.hold))
+                                               hold=a.hold), **digital)
                for plant in plants_for(ctrl, a.quick)}
     rows = [row for _, row in results.values()]
     print()
@@ -235,6 +243,7 @@ def _main(argv, name, config, quick, doc, quick_cost):
     total = time.perf_counter() - t0
     print(f"total {cli.fmt(total)} s on {jax.devices()[0].platform} ({os.cpu_count()} CPUs)")
     config_out = dict(cfg, controller=a.controller, hold=a.hold, arm="paper", model=model,
+                      **cli.digital_config(a),
                       settling=dict(band=records.SETTLING_BAND,
                                     min_dwell=records.SETTLING_MIN_DWELL), **SOLVER)
     units = {k: records.UNITS["max_abs_strain_deviation"] for k in extra.get(

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from benchmarks import bench_compile, bench_regulation, bench_stiff
-from experiments import (cli, five_axis, gradient_check, records, robust_box, sweep_gains,
-                         tendon_arm, tune_gains, two_axis)
+from experiments import (cli, five_axis, gradient_check, noise_delay, rates, records,
+                         robust_box, robustness, sweep_gains, tendon_arm, tune_gains, two_axis)
 from soro_spt import precision
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -79,6 +79,31 @@ BAD = [
     (robust_box, ["--controller", "spt", "--gain", "omega=1"], "got 'omega'"),
 ]
 
+#: The digital loop's options (cli.add_digital, cli.check_digital): h_f = 0.01 s in every
+#: program's default configuration; a horizon of 1 s for the delay that is too long.
+BAD_DIGITAL = [
+    (["--noise=-1e-4,0"], "--noise must be two finite numbers >= 0"),
+    (["--noise", "nan,1e-3"], "--noise must be two finite numbers >= 0"),
+    (["--noise", "1e-4"], "got '1e-4'"),
+    (["--delay", "0.015"], "--delay must be a whole number >= 0 of fast periods (h_fast = 0.01 s)"),
+    (["--t1", "1", "--delay", "1"], "--delay must be shorter than the horizon (t1 = 1 s)"),
+    (["--noise-seed", "-1"], "--noise-seed must be an integer >= 0, got '-1'"),
+    (["--u-max", "0"], "--u-max must be a finite number > 0, got '0'"),
+]
+#: The programs and the options they take (tendon_arm and noise_delay: no --u-max, the
+#: actuators and the table bound the torques).
+DIGITAL = [(m, argv, expected) for m in (two_axis, five_axis, robustness, robust_box,
+                                         tendon_arm, noise_delay)
+           for argv, expected in BAD_DIGITAL
+           if not (argv[0] == "--u-max" and m in (tendon_arm, noise_delay))]
+BAD += DIGITAL + [
+    (tendon_arm, ["--u-max", "10"], "unrecognized arguments: --u-max"),
+    (robust_box, ["--spectral-radius", "--noise", "1e-4,1e-3"], "--noise does not apply"),
+    (rates, ["--delays", "0", "-1"], "--delays: expected an integer >= 0, got '-1'"),
+    (rates, ["--delays", "1.5"], "--delays: expected an integer >= 0, got '1.5'"),
+    (rates, ["--noise", "1e-4,1e-3"], "unrecognized arguments: --noise"),
+]
+
 
 def _one_error_line(capsys, module, argv, figures=False):
     with pytest.raises(SystemExit) as exc:
@@ -118,6 +143,36 @@ def test_key_values_parses_numbers_and_vectors():
                                                                "tip_force": (0.0, 9.0, 0.0)}
     with pytest.raises(cli.CliError, match="unknown key 'x'"):
         cli.key_values(["x=1"], allowed={"young"})
+
+
+def test_digital_kwargs_are_simulate_s_keywords():
+    """cli.add_digital's options, checked by cli.check_digital, as soro_spt.simulate's
+    keywords (only those set) and their JSON record; nothing simulated."""
+    import jax
+    import jax.numpy as jnp
+
+    import soro_spt
+
+    ap = cli.add_digital(cli.parser("x", ""))
+    a = ap.parse_args(["--noise", "1e-4,2e-3", "--noise-seed", "3", "--delay", "0.02",
+                       "--u-max", "600"])
+    cli.check_digital(a, h_fast=0.01, t1=1.0)
+    kw = cli.digital_kwargs(a)
+    assert set(kw) == {"noise", "delay", "u_max"} and kw["delay"] == 0.02 and kw["u_max"] == 600.0
+    noise = kw["noise"]
+    assert isinstance(noise, soro_spt.Noise)
+    assert float(noise.q_std) == 1e-4 and float(noise.qd_std) == 2e-3
+    assert jnp.array_equal(jax.random.key_data(noise.key), jax.random.key_data(jax.random.key(3)))
+    assert cli.digital_config(a) == dict(noise=[1e-4, 2e-3], noise_seed=3, delay=0.02,
+                                         u_max=600.0)
+    plain = ap.parse_args([])  # the defaults: an ideal loop, no keywords
+    cli.check_digital(plain, h_fast=0.01, t1=1.0)
+    assert cli.digital_kwargs(plain) == {}
+    assert cli.digital_config(plain) == dict(noise=None, noise_seed=0, delay=0.0, u_max=None)
+    nd = cli.add_digital(cli.parser("x", ""), noise_default=(1e-4, 1e-3), delay_default=0.01,
+                         u_max=False).parse_args([])
+    cli.check_digital(nd, h_fast=0.01, t1=1.0)
+    assert set(cli.digital_kwargs(nd)) == {"noise", "delay"} and "u_max" not in cli.digital_config(nd)
 
 
 def test_check_schedule():
