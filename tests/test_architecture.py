@@ -154,11 +154,9 @@ def test_no_private_attribute_of_another_module_is_used():
 
 
 #: Known to be over the limit (none today; name a module here only with the reason).
-#: One concept each, longer than the rest: the continuum tendon rod (an independent
-#: reference model, its shooting, Newton and sampling together); the state estimator of
-#: the controller (issue 25, in progress: its filter and its delay compensation are to
-#: be split into two modules).
-OVER_LIMIT: set[str] = {"soro_spt/reference/tendon_rod.py", "soro_spt/control/estimated.py"}
+#: One concept, longer than the rest: the continuum tendon rod (an independent
+#: reference model, its shooting, Newton and sampling together).
+OVER_LIMIT: set[str] = {"soro_spt/reference/tendon_rod.py"}
 
 
 def test_library_modules_stay_small():

@@ -19,7 +19,7 @@ import soro_spt
 from soro_spt import analysis, measures
 from soro_spt.analysis.sensor import Sensed
 from soro_spt.control import Estimated
-from soro_spt.control.estimated import filter_riccati, kalman_gain
+from soro_spt.control.kalman import filter_riccati, kalman_gain
 
 import _small_loop
 
@@ -172,3 +172,58 @@ def test_sensed_controller_is_the_simulators_delay_line():
     sensed = soro_spt.simulate(arm, Sensed.around(ctrl, arm.dof, M, 2), ref, **kw)
     np.testing.assert_allclose(sensed.q, raw.q, rtol=0, atol=1e-10)
     np.testing.assert_allclose(sensed.u, raw.u, rtol=1e-9, atol=1e-9)
+
+
+# ---------------------------------------------------------------- the estimator in the loop
+
+def _estimated(omega, delay, **kw):
+    arm, _, ref = _small_loop.setup()
+    return Estimated.design(_robust(omega), arm, ref, h_fast=H, delay=delay, **NOISE, **kw)
+
+
+def _estimated_run(ctrl, delay, noise=None, q0=None):
+    arm, _, ref = _small_loop.setup()
+    return soro_spt.simulate(arm, ctrl, ref, t1=T_RUN, q0=q0, delay=delay, noise=noise,
+                             throw=False, **RUN)
+
+
+#: RK4 steps per period that follow the omega = 40 loop's first periods (torques ~1e5
+#: from the straight rod; the default, which resolves the stiffest mode at rest, does not).
+SUBSTEPS = 30
+
+
+@pytest.mark.slow
+def test_estimator_predicts_the_delay_away_on_its_exact_model():
+    """No noise, the controller's model exact, two fast periods of delay: the estimate the
+    law reads at every sample is the plant's true state there (to 1e-3 of what the
+    delay alone makes the reading miss by), and the loop the raw delay destabilises
+    (omega = 40: its radius with one period is > 1, above) settles with the estimate."""
+    _, _, ref = _small_loop.setup()
+    sol = _estimated_run(_estimated(40.0, 2 * H, substeps=SUBSTEPS), 2 * H)
+    assert int(sol.status) == 0
+    q, est = np.asarray(sol.q)[:-1], np.asarray(sol.records["estimate_q"])
+    qd, est_d = np.asarray(sol.qd)[:-1], np.asarray(sol.records["estimate_qd"])
+    late = np.abs(q[2:] - q[:-2]).max()  # what a two-period-old reading misses by
+    assert 0 < np.abs(est - q).max() < 1e-3 * late
+    assert np.abs(est_d - qd).max() < 1e-3 * np.abs(qd[2:] - qd[:-2]).max()
+    err = np.asarray(measures.strain_error(sol, ref))
+    assert err[-1] < 1e-6 * err[0]
+
+
+@pytest.mark.slow
+def test_estimator_survives_noise_and_delay_and_filters_the_measurement():
+    """Noise (q_std = 1e-4, qd_std = 1e-3) and two periods of delay on the omega = 40 loop
+    (unstable at the target with the raw delayed reading: above), from 1e-2 off the
+    target: the estimated loop stays there (status 0, strain RMS over 5-20 s below
+    10 q_std; measured 7.7 q_std) and its estimate is nearer the true state than a
+    measurement is (RMS below q_std / 2; measured 0.39 q_std)."""
+    _, _, ref = _small_loop.setup()
+    noise = soro_spt.Noise(jax.random.key(3), **NOISE)
+    q0 = ref.q + 1e-2 * np.random.default_rng(0).standard_normal(ref.q.shape)
+    sol = _estimated_run(_estimated(40.0, 2 * H), 2 * H, noise, q0=q0)
+    assert int(sol.status) == 0
+    k = int(5.0 / H)
+    e = np.asarray(sol.q)[k:] - np.asarray(ref.q)
+    assert np.sqrt((e**2).mean()) < 10 * NOISE["q_std"]
+    gap = np.asarray(sol.records["estimate_q"])[k:] - np.asarray(sol.q)[k:-1]
+    assert np.sqrt((gap**2).mean()) < 0.5 * NOISE["q_std"]

@@ -43,7 +43,7 @@ from jax.flatten_util import ravel_pytree
 
 from ..arm import Arm
 from ..control.protocol import Controller
-from ..control.estimated import delay_periods
+from ..control.reader import delay_periods
 from ..simulate import simulate
 from .runs import restarted
 from .sensor import Sensed
@@ -212,26 +212,40 @@ def period_map(arm, controller, reference, *, h_fast: float, slow_every: int = 1
     z = np.concatenate([np.asarray(q_d), np.zeros(n), np.asarray(v)])
     signs = np.where(np.arange(z.size) % 2 == 0, 1.0, -1.0)
 
-    def evaluate(z):
+    def jacobians(z, inputs):
+        """The mean of the Jacobians at ``z +- dz`` (``inputs``: with ``dP/dw``)."""
         dz = step * np.maximum(1.0, np.abs(z)) * signs
         outs = [_map_and_jacobian(arm, model, controller, reference, jnp.asarray(z + s * dz),
-                                  held, frozen, noise_inputs) for s in (0, 1, -1)]
+                                  held, frozen, inputs) for s in (1, -1)]
+        check(outs)
+        mean = lambda i: 0.5 * (np.asarray(outs[0][i]) + np.asarray(outs[1][i]))  # noqa: E731
+        return mean(1), mean(2) if inputs else None, int(outs[0][3])
+
+    def check(outs):
         bad = [int(o[4]) for o in outs if int(o[4]) != 0]
         if bad:
             raise RuntimeError(f"period_map: the period's simulation failed (status {bad[0]}); "
                                f"raise max_steps or check the loop")
-        mean = lambda i: 0.5 * (np.asarray(outs[1][i]) + np.asarray(outs[2][i]))  # noqa: E731
-        return np.asarray(outs[0][0]), mean(1), mean(2) if noise_inputs else None, \
-            int(outs[1][3])
 
-    Pz, J, G, steps = evaluate(z)
+    def evaluate(z):
+        centre = _map_and_jacobian(arm, model, controller, reference, jnp.asarray(z), held,
+                                   frozen)
+        check([centre])
+        return (np.asarray(centre[0]),) + jacobians(z, False)
+
+    # The fixed point by Newton's method on the state's Jacobian; the noise's Jacobian
+    # (m 2n more columns) at the fixed point only.
+    Pz, J, _, steps = evaluate(z)
     residual = float(np.abs(Pz - z).max())
     for _ in range(newton_steps):
         if residual <= tolerance:
             break
         z = z - np.linalg.solve(J - np.eye(z.size), Pz - z)
-        Pz, J, G, steps = evaluate(z)
+        Pz, J, _, steps = evaluate(z)
         residual = float(np.abs(Pz - z).max())
+    G = None
+    if noise_inputs:
+        J, G, steps = jacobians(z, True)
     return PeriodMap(jacobian=J, z=z, residual=residual, n=n,
                      unravel=lambda w: eqx.combine(unravel(jnp.asarray(w)), rest), steps=steps,
                      delay=d, noise_jacobian=G)

@@ -28,7 +28,7 @@ import typing
 
 import numpy as np
 
-from ..control.estimated import check_noise_levels
+from ..control.reader import check_noise_levels
 from .linearise import PeriodMap, period_map, spectral_radius
 
 __all__ = ["discrete_lyapunov", "stationary_covariance", "NoiseFloor", "noise_floor",

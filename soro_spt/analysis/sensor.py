@@ -17,7 +17,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ..control.estimated import Reader
+from ..control.reader import Reader
 from ..control.protocol import Controller
 
 __all__ = ["Sensed", "SensorState"]
