@@ -24,7 +24,8 @@ import os
 import sys
 import tempfile
 
-__all__ = ["SCHEMA", "UNITS", "SETTLING_BAND", "SETTLING_MIN_DWELL", "clean", "write_json",
+__all__ = ["SCHEMA", "UNITS", "SETTLING_BAND", "SETTLING_MIN_DWELL", "SETTLING_FLOOR_FACTOR",
+           "clean", "write_json",
            "command_line", "dump_json", "settling_time", "peak_torque", "metrics", "run_row",
            "evaluation_weights", "time_to"]
 
@@ -111,8 +112,8 @@ def dump_json(path, payload):
 # the programs; resolved on first use, so that importing this module does not import
 # JAX before experiments.cli.start_jax has configured it.
 
-_FROM_ANALYSIS = ("SETTLING_BAND", "SETTLING_MIN_DWELL", "settling_time", "peak_torque",
-                  "metrics", "run_row", "evaluation_weights", "time_to")
+_FROM_ANALYSIS = ("SETTLING_BAND", "SETTLING_MIN_DWELL", "SETTLING_FLOOR_FACTOR", "settling_time",
+                  "peak_torque", "metrics", "run_row", "evaluation_weights", "time_to")
 
 
 def __getattr__(name):

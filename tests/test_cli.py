@@ -102,6 +102,8 @@ BAD += DIGITAL + [
     (rates, ["--delays", "0", "-1"], "--delays: expected an integer >= 0, got '-1'"),
     (rates, ["--delays", "1.5"], "--delays: expected an integer >= 0, got '1.5'"),
     (rates, ["--noise", "1e-4,1e-3"], "unrecognized arguments: --noise"),
+    (noise_delay, ["box", "--floor=-1e-3"], "--floor must be >= 0 (strain), got -0.001"),
+    (noise_delay, ["--estimator", "substeps=0.5"], "--estimator substeps must be an integer"),
 ]
 
 

@@ -211,19 +211,23 @@ def test_estimator_predicts_the_delay_away_on_its_exact_model():
 
 
 @pytest.mark.slow
-def test_estimator_survives_noise_and_delay_and_filters_the_measurement():
+def test_estimator_survives_noise_and_delay_at_its_predicted_floor():
     """Noise (q_std = 1e-4, qd_std = 1e-3) and two periods of delay on the omega = 40 loop
     (unstable at the target with the raw delayed reading: above), from 1e-2 off the
-    target: the estimated loop stays there (status 0, strain RMS over 5-20 s below
-    10 q_std; measured 7.7 q_std) and its estimate is nearer the true state than a
-    measurement is (RMS below q_std / 2; measured 0.39 q_std)."""
-    _, _, ref = _small_loop.setup()
+    target: the estimated loop stays there (status 0), its strain RMS over 5-20 s is
+    within a factor 2 of the noise floor the linearised estimated loop predicts
+    (measured 7.7e-4, predicted 7.5e-4), and its estimate is nearer the true state than
+    a measurement is (RMS below q_std / 2; measured 0.39 q_std)."""
+    arm, _, ref = _small_loop.setup()
+    est = _estimated(40.0, 2 * H)
+    floor = analysis.noise_floor(arm, est, ref, delay=2 * H, **NOISE, **RUN)
+    assert floor.spectral_radius < 1
     noise = soro_spt.Noise(jax.random.key(3), **NOISE)
     q0 = ref.q + 1e-2 * np.random.default_rng(0).standard_normal(ref.q.shape)
-    sol = _estimated_run(_estimated(40.0, 2 * H), 2 * H, noise, q0=q0)
+    sol = _estimated_run(est, 2 * H, noise, q0=q0)
     assert int(sol.status) == 0
     k = int(5.0 / H)
     e = np.asarray(sol.q)[k:] - np.asarray(ref.q)
-    assert np.sqrt((e**2).mean()) < 10 * NOISE["q_std"]
+    assert 0.5 < np.sqrt((e**2).mean()) / floor.rms < 2
     gap = np.asarray(sol.records["estimate_q"])[k:] - np.asarray(sol.q)[k:-1]
     assert np.sqrt((gap**2).mean()) < 0.5 * NOISE["q_std"]

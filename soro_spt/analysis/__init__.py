@@ -26,6 +26,7 @@ from .sensor import Sensed
 from .metrics import (
     SETTLING_BAND,
     SETTLING_MIN_DWELL,
+    SETTLING_FLOOR_FACTOR,
     evaluation_weights,
     metrics,
     peak_torque,
@@ -74,6 +75,7 @@ __all__ = [
     "discrete_lyapunov",
     "SETTLING_BAND",
     "SETTLING_MIN_DWELL",
+    "SETTLING_FLOOR_FACTOR",
     "settling_time",
     "peak_torque",
     "metrics",

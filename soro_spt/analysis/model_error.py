@@ -141,14 +141,17 @@ def error_sweeps(values: int, box, *, span: float = 0.2, corners: bool = True) -
     return sets
 
 
-def model_error_run(plant, reference, pieces: int, errors, make_controller, **settings):
+def model_error_run(plant, reference, pieces: int, errors, make_controller, *, floor=0.0,
+                    **settings):
     """One run of ``plant`` under a controller that has a wrong model of it (pure JAX,
     never raises: a vmapped or swept member).
 
     **Arguments:** ``plant``: the true arm; ``reference``; ``pieces``, ``errors``: the
     model, :func:`model_arm`; ``make_controller``: ``model -> controller`` (a controller
-    that designs its gains on a model designs them on this one); ``settings``:
-    :func:`soro_spt.simulate`'s keywords (``t1``, ``hold``, ...).
+    that designs its gains on a model designs them on this one); ``floor``: the
+    predicted noise floor for the settling rule (:func:`~soro_spt.analysis.metrics`; 0
+    without noise); ``settings``: :func:`soro_spt.simulate`'s keywords (``t1``,
+    ``hold``, ``noise``, ``delay``, ...).
 
     **Returns:** :func:`~soro_spt.analysis.metrics` and ``status``, ``failure_time``,
     ``steps`` (integrator steps), ``max_steps_per_period``, ``peak_error`` (the largest
@@ -157,7 +160,8 @@ def model_error_run(plant, reference, pieces: int, errors, make_controller, **se
     model = model_arm(pieces, errors)
     sol = simulate(plant, make_controller(model), reference, model=model, throw=False,
                    **settings)
-    return dict(metrics(sol, reference), status=sol.status, failure_time=sol.failure_time,
+    return dict(metrics(sol, reference, floor=floor), status=sol.status,
+                failure_time=sol.failure_time,
                 steps=jnp.sum(sol.num_steps), max_steps_per_period=jnp.max(sol.num_steps),
                 peak_error=jnp.max(measures.strain_error(sol, reference)))
 
