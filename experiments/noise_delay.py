@@ -25,7 +25,7 @@ load +8 %), measurement noise ``--noise Q_STD,QD_STD`` (default 1e-4,1e-3, seed
   its noise Jacobian: minutes to hours on a loaded CPU).
 - ``box``: the estimated regulator on the 25 members of the box (E and viscosity
   +-20 %, density and tip load +-10 %: exact, singles, the 16 corners) with noise and
-  delay, one vmapped batch.
+  delay, one compiled program run per member.
 
 ``--ramp S``: the regulator approaches the set point over an S-second path
 (ScheduledStrainRegulator; default 0, none). ``--estimator KEY=VALUE``:
@@ -231,11 +231,10 @@ def floor(loop, model):
 
 
 def box(loop, groups):
-    """The estimated law on the box's members, one vmapped batch."""
+    """The estimated law on the box's members (one compiled program, run per member)."""
     import equinox as eqx
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
     from soro_spt.analysis import box_members, model_arm, model_error_run
     from soro_spt.control import Estimated
@@ -268,16 +267,17 @@ def box(loop, groups):
         return {k: out[k] for k in ("status", "final_error", "settling_time", "peak_error",
                                     "peak_torque", "failure_time")}
 
+    run = eqx.filter_jit(member)  # one program; the members one after another (progress)
+    rows = []
     t0 = time.perf_counter()
-    out = jax.block_until_ready(eqx.filter_jit(eqx.filter_vmap(member))(batch))
+    for i, (name, errors) in enumerate(members):
+        out = jax.block_until_ready(run({k: v[i] for k, v in batch.items()}))
+        rows.append(dict(member=name, errors=errors, substeps=substeps, floor=floor,
+                         **{k: (int(v) if k == "status" else _number(v))
+                            for k, v in out.items()}))
+        _print_last(rows)
     print(f"{len(members)} members in {time.perf_counter() - t0:.0f} s "
           f"({substeps} RK4 substeps)", flush=True)
-    out = {k: np.asarray(v) for k, v in out.items()}
-    rows = []
-    for i, (name, errors) in enumerate(members):
-        rows.append(dict(member=name, errors=errors, substeps=substeps, floor=floor,
-                         **{k: (int(v[i]) if k == "status" else _number(v[i]))
-                            for k, v in out.items()}))
     return rows
 
 
