@@ -25,12 +25,14 @@ load +8 %), measurement noise ``--noise Q_STD,QD_STD`` (default 1e-4,1e-3, seed
   its noise Jacobian: minutes to hours on a loaded CPU).
 - ``box``: the estimated regulator on the 25 members of the box (E and viscosity
   +-20 %, density and tip load +-10 %: exact, singles, the 16 corners) with noise and
-  delay, one compiled program run per member.
+  delay, one compiled program run per member; ``--predict``: first the estimated loop's
+  predicted floor on the exact model, used by the settling rule of every member.
 
 ``--ramp S``: the regulator approaches the set point over an S-second path
 (ScheduledStrainRegulator; default 0, none). ``--estimator KEY=VALUE``:
 Estimated.design's ``acceleration_std``, ``disturbance_std``, ``substeps``. Settling
-is the experiments' rule (2 % of the initial error, held >= 2 s to the end).
+is the experiments' rule (2 % of the initial error, held >= 2 s to the end), its band
+widened to 3 F with ``--floor F`` (the noise floor, strain) where that is larger.
 Docs: docs/sampled_data.md, "Noise and delay".
 """
 
