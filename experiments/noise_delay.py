@@ -38,7 +38,6 @@ Docs: docs/sampled_data.md, "Noise and delay".
 
 from __future__ import annotations
 
-import math
 import time
 
 from experiments import cli, paper, records
@@ -135,22 +134,16 @@ class Loop:
                                  **self.run_kw, **kw)
 
     def row(self, sol, **labels):
+        """``analysis.run_row`` under the settling rule with ``--floor``, and the peak error."""
         import numpy as np
 
         from soro_spt import measures
-        from soro_spt.analysis import metrics
+        from soro_spt.analysis import metrics, run_row
 
-        m = metrics(sol, self.ref, floor=self.a.floor)
         err = np.asarray(measures.strain_error(sol, self.ref))
-        return dict(labels, status=int(sol.status), final_error=_number(m["final_error"]),
-                    settling_time=_number(m["settling_time"]),
-                    peak_error=_number(np.nanmax(err)), peak_torque=_number(m["peak_torque"]),
-                    failure_time=_number(sol.failure_time))
-
-
-def _number(x):
-    v = float(x)
-    return v if math.isfinite(v) else None
+        row = run_row(sol, self.ref, measured=metrics(sol, self.ref, floor=self.a.floor),
+                      **labels)
+        return dict(row, peak_error=records.clean(np.nanmax(err)))
 
 
 def table(loop, model):
@@ -189,7 +182,7 @@ def growth(loop, model):
             out = np.nanmax(np.abs(q[:, :, :2]), axis=(1, 2))
             k = int(np.nanargmax(out))
             rows.append(dict(loop.row(sol, delay=delay, eps=eps),
-                             peak_out_of_plane=_number(out[k]),
+                             peak_out_of_plane=records.clean(out[k]),
                              peak_out_of_plane_time=float(sol.ts[k])))
             _print_last(rows)
     return rows
@@ -220,7 +213,8 @@ def floor(loop, model):
                             held0=held)
         err = np.asarray(measures.strain_error(sol, loop.ref))[k:]
         rows.append(dict(loop.row(sol, law=law, start="target"),
-                         mean_error=_number(np.nanmean(err)), largest_error=_number(np.nanmax(err))))
+                         mean_error=records.clean(np.nanmean(err)),
+                         largest_error=records.clean(np.nanmax(err))))
         if loop.a.predict:
             q_std, qd_std = loop.a.noise
             fl = noise_floor(loop.arm, ctrl, loop.ref, q_std=q_std, qd_std=qd_std,
@@ -275,7 +269,7 @@ def box(loop, groups):
     for i, (name, errors) in enumerate(members):
         out = jax.block_until_ready(run({k: v[i] for k, v in batch.items()}))
         rows.append(dict(member=name, errors=errors, substeps=substeps, floor=floor,
-                         **{k: (int(v) if k == "status" else _number(v))
+                         **{k: (int(v) if k == "status" else records.clean(v))
                             for k, v in out.items()}))
         _print_last(rows)
     print(f"{len(members)} members in {time.perf_counter() - t0:.0f} s "
@@ -293,7 +287,8 @@ COLUMNS = [("law", "law"), ("added", "added"), ("member", "member"), ("delay", "
 
 def _print_last(rows):
     r = rows[-1]
-    print("  " + ", ".join(f"{k}={cli.fmt(v)}" for k, v in r.items() if k != "errors"),
+    shown = {k for k, _ in COLUMNS} | {"peak_torque"}
+    print("  " + ", ".join(f"{k}={cli.fmt(v)}" for k, v in r.items() if k in shown),
           flush=True)
 
 
