@@ -174,7 +174,8 @@ def test_digital_kwargs_are_simulate_s_keywords():
     nd = cli.add_digital(cli.parser("x", ""), noise_default=(1e-4, 1e-3), delay_default=0.01,
                          u_max=False).parse_args([])
     cli.check_digital(nd, h_fast=0.01, t1=1.0)
-    assert set(cli.digital_kwargs(nd)) == {"noise", "delay"} and "u_max" not in cli.digital_config(nd)
+    assert set(cli.digital_kwargs(nd)) == {"noise", "delay"}
+    assert "u_max" not in cli.digital_config(nd)
 
 
 def test_check_schedule():

@@ -2,9 +2,10 @@
 
 :func:`settling_time` (inside ``SETTLING_BAND`` of the initial error until the end, for
 at least ``SETTLING_MIN_DWELL`` s; with measurement noise the band is widened to
-``SETTLING_FLOOR_FACTOR`` times the predicted noise floor where that is larger), :func:`peak_torque`, :func:`metrics` (the three in
-pure JAX, to compute inside a compiled run or a sweep member) and :func:`run_row` (the
-numbers of one concrete run, for tables and JSON).
+``SETTLING_FLOOR_FACTOR`` times the predicted noise floor where that is larger),
+:func:`peak_torque`, :func:`metrics` (the three in pure JAX, to compute inside a compiled
+run or a sweep member) and :func:`run_row` (the numbers of one concrete run, for tables
+and JSON).
 """
 
 from __future__ import annotations
@@ -16,8 +17,9 @@ from .. import measures
 from ..arm import concrete
 from ..simulate import STATUS_MESSAGES
 
-__all__ = ["SETTLING_BAND", "SETTLING_MIN_DWELL", "SETTLING_FLOOR_FACTOR", "settling_time", "peak_torque", "metrics",
-           "run_row", "evaluation_weights", "time_to", "wall_to", "steps_to"]
+__all__ = ["SETTLING_BAND", "SETTLING_MIN_DWELL", "SETTLING_FLOOR_FACTOR", "settling_time",
+           "peak_torque", "metrics", "run_row", "evaluation_weights", "time_to", "wall_to",
+           "steps_to"]
 
 #: The settling rule of every experiment: inside ``SETTLING_BAND`` times the initial
 #: error until the end of the run, and for at least ``SETTLING_MIN_DWELL`` seconds

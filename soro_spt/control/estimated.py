@@ -26,7 +26,8 @@ every fast sample ``k``, with the measurement ``y_k`` of ``x_{k-d}``:
    but first-order away from it);
 2. *correction* of every entry of ``X`` by the innovation ``y_k - x_{k-d}^-``,
    through the steady-state Kalman gain ``L`` of the model linearised at the design
-   point (:func:`soro_spt.control.kalman.kalman_gain`: the filter's Riccati equation, solved by doubling);
+   point (:func:`soro_spt.control.kalman.kalman_gain`: the filter's Riccati equation,
+   solved by doubling);
 3. the inner controller samples at ``x_k`` (the current state: the delay is
    predicted away), and the torque it writes is kept for the next prediction.
 
