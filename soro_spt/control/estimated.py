@@ -97,7 +97,7 @@ class Estimated(Reader):
 
     gain: jax.Array
     step: jax.Array
-    h_fast: jax.Array = eqx.field(converter=as_float_array, default=0.01)
+    h_fast: jax.Array = eqx.field(converter=as_float_array)
     u_max: jax.Array | None = None
     delay: int = eqx.field(static=True, default=0)
     substeps: int = eqx.field(static=True, default=1)
