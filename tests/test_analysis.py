@@ -77,6 +77,53 @@ def test_metrics_input_checks():
         analysis.settling_time(_solution(*_decaying(3.0)), REF, band=2.0)
 
 
+def test_stationary_error_and_peak_strain_of_a_constructed_run():
+    ts = np.arange(0.0, 10.25, 0.5)
+    q = np.zeros((ts.size, 12))
+    q[:, 3] = q[:, 9] = 1.0  # both pieces at the set point of REF2 ...
+    q[:, 9] += np.where(ts >= 4.0, 0.01 * np.cos(ts), 0.3)  # ... but the second piece's nu_x
+    q[7, 1] = -0.2  # kappa_y of the first piece, at 3.5 s
+    q[15, 6] = 0.05  # kappa_x of the second piece, at 7.5 s
+    sol = _solution(ts, q)
+    ref2 = SetPoint.uniform(2, [0.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+    e = np.maximum(np.abs(0.01 * np.cos(ts)), np.abs(q[:, :3]).max(1))
+    e[15] = max(e[15], 0.05)
+    out = analysis.stationary_error(sol, ref2, after=4.0)
+    assert out["mean_error"] == pytest.approx(e[ts >= 4.0].mean())
+    assert out["largest_error"] == pytest.approx(e[ts >= 4.0].max())
+    assert analysis.stationary_error(sol, ref2, after=0.0)["largest_error"] == pytest.approx(0.3)
+    assert analysis.peak_strain(sol, (0, 1)) == (pytest.approx(0.2), 3.5)
+    assert analysis.peak_strain(sol, 0) == (pytest.approx(0.05), 7.5)
+    assert analysis.peak_strain(sol, (3,)) == (pytest.approx(1.3), 0.0)
+    with pytest.raises(ValueError, match=r"after must be a time in \[0, 10\) s"):
+        analysis.stationary_error(sol, ref2, after=10.0)
+    with pytest.raises(ValueError, match="components must be strain indices in 0..5"):
+        analysis.peak_strain(sol, (6,))
+
+
+def test_run_members_compiles_once_and_converts_the_numbers():
+    traces = []
+
+    def member(errors):
+        traces.append(1)
+        fail = errors["young"] > 0.1
+        return dict(status=jnp.where(fail, 2, 0), final_error=jnp.where(fail, jnp.nan,
+                                                                          errors["density"]),
+                    peak=2.0 * errors["young"])
+
+    members = analysis.box_members(dict(young=0.2, density=0.1), ("nominal", "corners"))
+    seen = []
+    rows = analysis.run_members(member, members, progress=seen.append)
+    assert len(traces) == 1 and seen == rows and len(rows) == 5
+    for (name, errors), row in zip(members, rows):
+        assert row["member"] == name and row["errors"] == errors
+        assert type(row["status"]) is int and row["peak"] == pytest.approx(2 * errors["young"])
+        assert row["final_error"] == (None if errors["young"] > 0.1
+                                      else pytest.approx(errors["density"]))
+    with pytest.raises(ValueError, match="every member must have the errors"):
+        analysis.run_members(member, [("a", dict(young=0.0)), ("b", dict(density=0.0))])
+
+
 def test_join_offsets_times_and_keeps_the_first_failure():
     ts = np.array([0.0, 1.0, 2.0])
     a = _solution(ts, np.arange(18.0).reshape(3, 6), steps=[1, 2])

@@ -174,6 +174,27 @@ def test_sensed_controller_is_the_simulators_delay_line():
     np.testing.assert_allclose(sensed.u, raw.u, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.slow
+def test_a_reader_taking_over_a_run_continues_it():
+    """Reader.taking_over: a reader (Sensed, no delay, no perturbation: it reads the true
+    state) that takes over a run of its inner controller at its end continues it as the
+    inner controller alone, restarted there, does."""
+    arm, _, ref = _small_loop.setup()
+    ctrl = _robust(20.0)
+    kw = dict(t1=0.2, **RUN)
+    first = soro_spt.simulate(arm, ctrl, ref, **kw)
+    q, qd, inner = first.q[-1], first.qd[-1], analysis.restarted(first.held, 0.2)
+    alone = soro_spt.simulate(arm, ctrl, ref, q0=q, qd0=qd, held0=inner, **kw)
+    reader = Sensed.around(ctrl, arm.dof, M, 0)
+    taken = soro_spt.simulate(arm, reader, ref, q0=q, qd0=qd,
+                              held0=reader.taking_over(inner, q, qd), **kw)
+    assert float(jnp.abs(alone.q[-1] - q).max()) > 1e-4  # the continuation moves
+    np.testing.assert_allclose(taken.q, alone.q, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(taken.u, alone.u, rtol=1e-12, atol=1e-10)
+    with pytest.raises(ValueError, match="q and qd must be"):
+        reader.taking_over(inner, q, qd[:3])
+
+
 # ---------------------------------------------------------------- the estimator in the loop
 
 def _estimated(omega, delay, **kw):

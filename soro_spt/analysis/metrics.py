@@ -19,7 +19,7 @@ from ..simulate import STATUS_MESSAGES
 
 __all__ = ["SETTLING_BAND", "SETTLING_MIN_DWELL", "SETTLING_FLOOR_FACTOR", "settling_time",
            "peak_torque", "metrics", "run_row", "evaluation_weights", "time_to", "wall_to",
-           "steps_to"]
+           "steps_to", "stationary_error", "peak_strain"]
 
 #: The settling rule of every experiment: inside ``SETTLING_BAND`` times the initial
 #: error until the end of the run, and for at least ``SETTLING_MIN_DWELL`` seconds
@@ -95,6 +95,59 @@ def metrics(sol, reference, band: float = SETTLING_BAND,
     """
     return dict(settling_time=settling_time(sol, reference, band, min_dwell, floor),
                 final_error=measures.final_error(sol, reference), peak_torque=peak_torque(sol))
+
+
+def stationary_error(sol, reference, after: float) -> dict:
+    """The error once the loop is stationary (e.g. at its noise floor): the mean and the
+    largest of ``max_i |q_i - q^d_i|`` over the samples at ``t >= after``.
+
+    **Arguments:** ``sol``: a concrete :class:`~soro_spt.Solution`; ``reference``: its set
+    point; ``after``: the first time counted (s), ``0 <= after <`` the horizon.
+
+    **Returns:** ``{mean_error, largest_error}`` (floats; ``nan`` where no sample is
+    finite, as after a failure).
+    """
+    _check_solution(sol, "stationary_error")
+    ts = np.asarray(sol.ts)
+    try:
+        a = float(after)
+    except (TypeError, ValueError):
+        raise ValueError(f"stationary_error: after must be a time in s, got {after!r}") from None
+    if not (np.isfinite(a) and 0 <= a < ts[-1]):
+        raise ValueError(f"stationary_error: after must be a time in [0, {ts[-1]:g}) s (the "
+                         f"run's horizon), got {after!r}")
+    err = np.asarray(measures.strain_error(sol, reference))[ts >= a]
+    finite = err[np.isfinite(err)]
+    if finite.size == 0:
+        return dict(mean_error=float("nan"), largest_error=float("nan"))
+    return dict(mean_error=float(finite.mean()), largest_error=float(finite.max()))
+
+
+def peak_strain(sol, components) -> tuple[float, float]:
+    """The largest ``|q|`` of some strain components over every piece and sample, and
+    when: e.g. ``components=(0, 1)``, the bending ``kappa_x, kappa_y`` out of the plane of
+    a load, set point and start that bend only about ``z``, zero by symmetry until a
+    perturbation grows.
+
+    **Arguments:** ``sol``: a concrete :class:`~soro_spt.Solution` (6 strains per piece);
+    ``components``: indices in ``0..5`` (``kappa_x, kappa_y, kappa_z, nu_x, nu_y, nu_z``).
+
+    **Returns:** ``(peak, time)`` (floats; ``(nan, nan)`` where no sample is finite).
+    """
+    _check_solution(sol, "peak_strain")
+    comps = tuple(components) if np.ndim(components) else (components,)
+    if not comps or any(not isinstance(c, (int, np.integer)) or not 0 <= c < 6 for c in comps):
+        raise ValueError(f"peak_strain: components must be strain indices in 0..5, got "
+                         f"{components!r}")
+    q = np.asarray(sol.q)
+    if q.ndim != 2 or q.shape[1] % 6:
+        raise ValueError(f"peak_strain: sol.q must be (samples, 6 * pieces), got {q.shape}")
+    a = np.abs(q.reshape(q.shape[0], -1, 6)[:, :, list(comps)]).reshape(q.shape[0], -1)
+    a = np.where(np.isfinite(a), a, -np.inf).max(axis=1)
+    if not np.isfinite(a).any():
+        return float("nan"), float("nan")
+    k = int(np.argmax(a))
+    return float(a[k]), float(np.asarray(sol.ts)[k])
 
 
 def evaluation_weights(sol) -> np.ndarray:

@@ -1,11 +1,14 @@
 """Model-error boxes: the controller's model of the arm with relative errors on its
 parameters, the box of such errors and its corners, the batches of a robustness map,
-one run against a wrong model and the summary of such runs."""
+one run against a wrong model, the members run one by one, and the summary of such
+runs."""
 
 from __future__ import annotations
 
 import itertools
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -15,7 +18,8 @@ from ..simulate import simulate
 from .metrics import metrics
 
 __all__ = ["ERROR_PARAMETERS", "EXACT_AND_CORNERS", "model_arm", "box_members", "box_corners",
-           "error_axis", "error_sweeps", "model_error_run", "summarise_members"]
+           "error_axis", "error_sweeps", "model_error_run", "run_members",
+           "summarise_members"]
 
 #: The parameters a model error acts on: Young's modulus, viscosity, density, tip load.
 ERROR_PARAMETERS = ("young", "viscosity", "density", "tip_force")
@@ -164,6 +168,42 @@ def model_error_run(plant, reference, pieces: int, errors, make_controller, *, f
                 failure_time=sol.failure_time,
                 steps=jnp.sum(sol.num_steps), max_steps_per_period=jnp.max(sol.num_steps),
                 peak_error=jnp.max(measures.strain_error(sol, reference)))
+
+
+def run_members(run_member, members, *, progress=None) -> list[dict]:
+    """Model-error members one after another through one compiled program.
+
+    **Arguments:** ``run_member``: ``errors -> {name: scalar}`` in pure JAX (e.g. a
+    :func:`model_error_run`), compiled once for every member (the errors are traced);
+    ``members``: ``(name, errors)`` pairs with the same keys (:func:`box_members`);
+    ``progress``: called with each row as it is done (``None``: nothing).
+
+    **Returns:** one row per member: ``member``, ``errors``, then ``run_member``'s
+    numbers as Python numbers (``status`` an int; a non-finite number ``None``).
+
+    One member at a time rather than one vmapped batch: the program, and its progress,
+    are a member's; a batch holds every member in memory until the slowest ends.
+    """
+    members = list(members)
+    if not members:
+        raise ValueError("run_members: members must be a non-empty sequence of (name, errors)")
+    keys = set(members[0][1])
+    for name, errors in members:
+        if set(errors) != keys:
+            raise ValueError(f"run_members: every member must have the errors {sorted(keys)}, "
+                             f"got {sorted(errors)} for {name!r}")
+    run = eqx.filter_jit(run_member)
+    rows = []
+    for name, errors in members:
+        out = jax.block_until_ready(run({k: jnp.asarray(float(v)) for k, v in errors.items()}))
+        row = dict(member=name, errors=dict(errors))
+        for k, v in out.items():
+            v = np.asarray(v).item()
+            row[k] = int(v) if k == "status" else (v if np.isfinite(v) else None)
+        rows.append(row)
+        if progress is not None:
+            progress(row)
+    return rows
 
 
 def summarise_members(rows, parameters) -> list[dict]:

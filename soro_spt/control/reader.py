@@ -135,6 +135,19 @@ class Reader(Controller):
                            state=self.start(terms, t, q, qd, ref), q=q, qd=qd,
                            u=jnp.zeros_like(q))
 
+    def taking_over(self, inner_held, q, qd) -> ReadingHeld:
+        """The held pytree of this reader taking over a run of its inner controller at the
+        state ``(q, qd)`` (``simulate(..., q0=q, qd0=qd, held0=...)``): the inner
+        controller's memory ``inner_held`` (e.g. :func:`soro_spt.analysis.restarted` of
+        that run's ``held``) and the reader's own started at ``(q, qd)``, as at a run's
+        first sample."""
+        q, qd = jnp.asarray(q), jnp.asarray(qd)
+        if q.ndim != 1 or qd.shape != q.shape:
+            raise ValueError(f"{type(self).__name__}.taking_over: q and qd must be (n,) "
+                             f"arrays of one shape, got {q.shape} and {qd.shape}")
+        return ReadingHeld(inner=inner_held, state=self.start(None, 0.0, q, qd, None), q=q,
+                           qd=qd, u=jnp.zeros_like(q))
+
     def sample_slow(self, terms, t, q, qd, ref, held):
         q_r, qd_r, _ = self.read(terms, t, q, qd, held.state)
         inner = self.inner.sample_slow(self.terms_at(terms, q_r, qd_r), t, q_r, qd_r, ref,
