@@ -158,7 +158,8 @@ def add_digital(ap, *, noise_default=None, delay_default: float = 0.0, u_max: bo
     """Add the digital loop's options to ``ap``: ``--noise Q_STD,QD_STD`` (measurement
     noise on the sampled strains and strain rates; default ``noise_default``, a pair, or
     none), ``--noise-seed SEED`` (default 0), ``--delay S`` (measurement delay, a whole
-    number of fast periods; default ``delay_default``) and, with ``u_max``, ``--u-max U``
+    number of fast periods; default ``delay_default``), ``--floor F`` (the settling rule's
+    noise floor, strain: :func:`settling_floor`) and, with ``u_max``, ``--u-max U``
     (torque saturation; default none). The values stay as given until
     :func:`check_digital` checks them (so that a bad one is a one-line ``CliError``)."""
     noise_text = "none" if noise_default is None else ",".join(f"{v:g}" for v in noise_default)
@@ -172,6 +173,11 @@ def add_digital(ap, *, noise_default=None, delay_default: float = 0.0, u_max: bo
     g.add_argument("--delay", default=delay_default, metavar="S",
                    help="measurement delay, s: a whole number >= 0 of fast periods, shorter "
                         f"than the horizon (default {delay_default:g})")
+    g.add_argument("--floor", default=0.0, metavar="F",
+                   help="with --noise, the settling rule's noise floor (strain): the band is "
+                        "max(2 %% of the initial error, 3 F); F as soro_spt.analysis."
+                        "noise_floor(...).final_error predicts it, e.g. python -m "
+                        "experiments.noise_delay floor --predict (default 0)")
     if u_max:
         g.add_argument("--u-max", default=None, metavar="U",
                        help="torque saturation |u_i| <= U on every generalised force, a "
@@ -211,6 +217,17 @@ def _digital_values(args):
     if not (math.isfinite(delay) and delay >= 0):
         raise CliError(f"--delay must be a finite number >= 0 s, got {args.delay!r}")
     args.delay = delay
+    try:
+        floor = float(args.floor)
+    except ValueError:
+        floor = math.nan
+    if not (math.isfinite(floor) and floor >= 0):
+        raise CliError(f"--floor must be a finite number >= 0 (the noise floor, strain), got "
+                       f"{args.floor!r}")
+    if floor > 0 and args.noise is None:
+        raise CliError("--floor widens the settling band for measurement noise: it needs "
+                       "--noise")
+    args.floor = floor
     if getattr(args, "u_max", None) is not None:
         try:
             u = float(args.u_max)
@@ -265,12 +282,20 @@ def digital_kwargs(args) -> dict:
     return out
 
 
+def settling_floor(args) -> float:
+    """``--floor``: the noise floor (strain) of the settling rule, the ``floor=`` of
+    ``soro_spt.analysis.metrics`` and ``model_error_run`` (0: the plain 2 % band)."""
+    _digital_values(args)
+    return args.floor
+
+
 def digital_config(args) -> dict:
     """The options of :func:`add_digital` for a JSON record: ``noise`` (a list or
-    ``None``), ``noise_seed``, ``delay`` (s) and, where the option exists, ``u_max``."""
+    ``None``), ``noise_seed``, ``delay`` (s), ``floor`` (strain) and, where the option
+    exists, ``u_max``."""
     _digital_values(args)
     out = dict(noise=None if args.noise is None else list(args.noise),
-               noise_seed=args.noise_seed, delay=args.delay)
+               noise_seed=args.noise_seed, delay=args.delay, floor=args.floor)
     if hasattr(args, "u_max"):
         out["u_max"] = args.u_max
     return out

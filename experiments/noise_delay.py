@@ -72,9 +72,6 @@ def _arguments():
     ap.add_argument("--predict", action="store_true",
                     help="floor: also the linearised loop's noise floor; box: the estimated "
                          "loop's, for the settling rule (slow)")
-    ap.add_argument("--floor", type=cli.finite, default=0.0, metavar="F",
-                    help="the noise floor (strain) of the settling rule: the band is max(2 %% "
-                         "of the initial error, 3 F) (default 0; box --predict: predicted)")
     return ap
 
 
@@ -83,8 +80,6 @@ def _check(a, cfg):
     cli.check_digital(a, h_fast=h, t1=a.t1)
     if a.ramp < 0:
         raise cli.CliError(f"--ramp must be >= 0 s, got {a.ramp:g}")
-    if a.floor < 0:
-        raise cli.CliError(f"--floor must be >= 0 (strain), got {a.floor:g}")
     cli.check_schedule(a.t1, h, cfg["slow_every"])
     member = (dict.fromkeys(MEMBER, 0.0) | cli.key_values(a.member, "--member",
                                                           allowed=tuple(MEMBER))
@@ -123,6 +118,15 @@ class Loop:
         return Estimated.design(self.regulator(model), model, self.ref,
                                 h_fast=self.cfg["h_fast"], delay=self.a.delay,
                                 q_std=max(q_std, 1e-12), qd_std=max(qd_std, 1e-12), **kw)
+
+    def predicted(self, ctrl, model):
+        """soro_spt.analysis.noise_floor of ``ctrl`` on this loop (slow)."""
+        from soro_spt.analysis import noise_floor
+
+        return noise_floor(self.arm, ctrl, self.ref, q_std=self.a.noise[0],
+                           qd_std=self.a.noise[1], h_fast=self.cfg["h_fast"],
+                           slow_every=self.cfg["slow_every"], delay=self.a.delay,
+                           hold="torque", model=model)
 
     def noise(self, scale=1.0):
         return cli.measurement_noise(self.a, scale)
@@ -167,9 +171,9 @@ def table(loop, model):
 def growth(loop, model):
     """Out-of-plane perturbations through the transient, no noise."""
     import jax
-    import numpy as np
 
     import soro_spt
+    from soro_spt.analysis import peak_strain
 
     raw = loop.regulator(model)
     rest = soro_spt.rest_strain(loop.arm)
@@ -178,12 +182,9 @@ def growth(loop, model):
     for delay in (0.0, loop.a.delay):
         for eps in (0.0,) + GROWTH_EPS:
             sol = loop.simulate(raw, model, delay=delay, q0=rest + eps * direction)
-            q = np.asarray(sol.q).reshape(sol.q.shape[0], -1, 6)
-            out = np.nanmax(np.abs(q[:, :, :2]), axis=(1, 2))
-            k = int(np.nanargmax(out))
+            peak, when = peak_strain(sol, (0, 1))  # kappa_x, kappa_y
             rows.append(dict(loop.row(sol, delay=delay, eps=eps),
-                             peak_out_of_plane=records.clean(out[k]),
-                             peak_out_of_plane_time=float(sol.ts[k])))
+                             peak_out_of_plane=records.clean(peak), peak_out_of_plane_time=when))
             _print_last(rows)
     return rows
 
@@ -191,12 +192,7 @@ def growth(loop, model):
 def floor(loop, model):
     """The noise floor at the target: measured (raw, estimated) and, with --predict,
     the linearisation's."""
-    import jax.numpy as jnp
-    import numpy as np
-
-    from soro_spt import measures
-    from soro_spt.analysis import noise_floor, restarted
-    from soro_spt.control.reader import ReadingHeld
+    from soro_spt.analysis import restarted, stationary_error
 
     d = loop.a.delay
     raw = loop.regulator(model)
@@ -204,22 +200,15 @@ def floor(loop, model):
     q0, qd0 = settled.q[-1], settled.qd[-1]
     inner = restarted(settled.held, float(settled.ts[-1]))
     est = loop.estimated(model)
-    start = ReadingHeld(inner=inner, state=est.start(None, 0.0, q0, qd0, None), q=q0, qd=qd0,
-                        u=jnp.zeros_like(q0))
     rows = []
-    k = int(round(min(5.0, loop.a.t1 / 2) / loop.cfg["h_fast"]))
-    for law, ctrl, held in (("raw", raw, inner), ("estimated", est, start)):
+    for law, ctrl, held in (("raw", raw, inner),
+                            ("estimated", est, est.taking_over(inner, q0, qd0))):
         sol = loop.simulate(ctrl, model, delay=d, noise=loop.noise(), q0=q0, qd0=qd0,
                             held0=held)
-        err = np.asarray(measures.strain_error(sol, loop.ref))[k:]
-        rows.append(dict(loop.row(sol, law=law, start="target"),
-                         mean_error=records.clean(np.nanmean(err)),
-                         largest_error=records.clean(np.nanmax(err))))
+        after = stationary_error(sol, loop.ref, min(5.0, loop.a.t1 / 2))
+        rows.append(dict(loop.row(sol, law=law, start="target"), **records.clean(after)))
         if loop.a.predict:
-            q_std, qd_std = loop.a.noise
-            fl = noise_floor(loop.arm, ctrl, loop.ref, q_std=q_std, qd_std=qd_std,
-                             h_fast=loop.cfg["h_fast"], slow_every=loop.cfg["slow_every"],
-                             delay=d, hold="torque", model=model)
+            fl = loop.predicted(ctrl, model)
             rows[-1].update(predicted_floor=fl.final_error, predicted_floor_95=fl.final_error_95,
                             predicted_rms=fl.rms, spectral_radius=fl.spectral_radius)
         _print_last(rows)
@@ -228,28 +217,18 @@ def floor(loop, model):
 
 def box(loop, groups):
     """The estimated law on the box's members (one compiled program, run per member)."""
-    import equinox as eqx
-    import jax
-    import jax.numpy as jnp
-
-    from soro_spt.analysis import box_members, model_arm, model_error_run
+    from soro_spt.analysis import box_members, model_arm, model_error_run, run_members
     from soro_spt.control import Estimated
 
     members = box_members(BOX, groups)
     # RK4 steps that resolve the stiffest member's model (a traced model cannot say)
     substeps = max(Estimated.substeps_for(model_arm(loop.cfg["pieces"], e), loop.ref,
                                           loop.cfg["h_fast"]) for _, e in members)
-    batch = {k: jnp.asarray([e[k] for _, e in members]) for k in BOX}
     floor = loop.a.floor
     if loop.a.predict:  # the estimated loop's floor on the exact model, for every member
-        from soro_spt.analysis import noise_floor
-
         exact = model_arm(loop.cfg["pieces"], {})
         t0 = time.perf_counter()
-        fl = noise_floor(loop.arm, loop.estimated(exact, substeps), loop.ref,
-                         q_std=loop.a.noise[0], qd_std=loop.a.noise[1],
-                         h_fast=loop.cfg["h_fast"], slow_every=loop.cfg["slow_every"],
-                         delay=loop.a.delay, hold="torque", model=exact)
+        fl = loop.predicted(loop.estimated(exact, substeps), exact)
         floor = fl.final_error
         print(f"predicted floor (exact model): mean max|e| {floor:.3g}, 95 % "
               f"{fl.final_error_95:.3g}, RMS {fl.rms:.3g}, radius {fl.spectral_radius:.6g} "
@@ -263,18 +242,12 @@ def box(loop, groups):
         return {k: out[k] for k in ("status", "final_error", "settling_time", "peak_error",
                                     "peak_torque", "failure_time")}
 
-    run = eqx.filter_jit(member)  # one program; the members one after another (progress)
-    rows = []
     t0 = time.perf_counter()
-    for i, (name, errors) in enumerate(members):
-        out = jax.block_until_ready(run({k: v[i] for k, v in batch.items()}))
-        rows.append(dict(member=name, errors=errors, substeps=substeps, floor=floor,
-                         **{k: (int(v) if k == "status" else records.clean(v))
-                            for k, v in out.items()}))
-        _print_last(rows)
+    rows = run_members(member, members, progress=lambda r: _print_last([
+        dict(r, substeps=substeps, floor=floor)]))
     print(f"{len(members)} members in {time.perf_counter() - t0:.0f} s "
           f"({substeps} RK4 substeps)", flush=True)
-    return rows
+    return [dict(r, substeps=substeps, floor=floor) for r in rows]
 
 
 COLUMNS = [("law", "law"), ("added", "added"), ("member", "member"), ("delay", "delay"),

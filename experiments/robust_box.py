@@ -103,9 +103,10 @@ OUTPUTS = ("settling_time", "final_error", "peak_torque", "status", "peak_error"
            "failure_time")
 
 
-def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every, **digital):
+def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every, floor=0.0, **digital):
     """All members as one vmapped batch: ``(per-member numbers as arrays, wall times)``.
-    ``digital``: simulate's ``noise=``, ``delay=``, ``u_max=`` (the same for every member)."""
+    ``floor``: the settling rule's noise floor (strain); ``digital``: simulate's
+    ``noise=``, ``delay=``, ``u_max=`` (the same for every member)."""
     import equinox as eqx
     import jax
     import jax.numpy as jnp
@@ -122,7 +123,7 @@ def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every, **digital
     def member(delta, numbers):  # numeric gains traced: one executable for any values
         out = model_error_run(arm, ref, cfg["pieces"], delta, lambda model: _controller(
             name, cfg, partition, dict(choices, **numbers), model), t1=t1, h_fast=h_fast,
-            slow_every=slow_every, hold=hold, **SOLVER, **digital)
+            slow_every=slow_every, hold=hold, floor=floor, **SOLVER, **digital)
         return {k: out[k] for k in OUTPUTS}
 
     fn = eqx.filter_jit(eqx.filter_vmap(member, in_axes=(0, None)))
@@ -206,7 +207,8 @@ def _main(argv):
         return rows
     out, compile_time, run_time = run_box(a.controller, cfg, [d for _, d in box], gains,
                                           hold=a.hold, t1=a.t1, h_fast=h_fast,
-                                          slow_every=slow_every, **digital)
+                                          slow_every=slow_every,
+                                          floor=cli.settling_floor(a), **digital)
     out = {k: np.asarray(v) for k, v in out.items()}
     rows = []
     for i, (n, d) in enumerate(box):

@@ -158,7 +158,8 @@ def _main(argv):
         nominal_ctrl = controller_for(name, cfg, partition, exact)
         fn = member_function(name, cfg, plant, partition, reference, t1=a.t1,
                              h_fast=cfg["h_fast"], slow_every=cfg["slow_every"],
-                             max_steps=a.max_steps, **digital_kw)
+                             max_steps=a.max_steps, floor=cli.settling_floor(a),
+                             **digital_kw)
         meta = dict(settings, **loop, controller=name,
                     controller_type=type(nominal_ctrl).__name__,
                     controller_digest=tree_digest(nominal_ctrl),

@@ -225,7 +225,8 @@ def run(args):
                     out, qs, us = A.actuated_batch(
                         arm, act, ctrl, targets, t1=args.t1, h_fast=args.h_fast,
                         slow_every=args.slow_every, q0=q0, model=model,
-                        model_actuation=model_act, **digital)
+                        model_actuation=model_act, floor=cli.settling_floor(args),
+                        **digital)
                 wall = time.perf_counter() - t
                 for k, name in enumerate(names):
                     rows.append(dict(pieces=n, controller=cname, target=name, parameter=member,

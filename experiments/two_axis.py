@@ -112,22 +112,26 @@ def plants_for(ctrl, quick: bool = False):
 
 
 def simulate_row(arm, ctrl, ref, model_arm, cfg, *, plant="full", hold="acceleration",
-                 what=None, labels=None, noise=None, **solver):
+                 what=None, labels=None, noise=None, floor=0.0, **solver):
     """``soro_spt.simulate`` (``throw=False``) and the run's measures, compiled ahead of
     time as one executable (kept per configuration) and timed: ``(sol, row)``.
     ``noise``: a ``soro_spt.Noise`` (an argument of the executable: any seed and level
-    share it); ``solver``: simulate's other keywords (tolerances, ``delay``, ``u_max``)."""
+    share it); ``floor``: the settling rule's noise floor (strain; an argument too);
+    ``solver``: simulate's other keywords (tolerances, ``delay``, ``u_max``)."""
+    import jax.numpy as jnp
+
     import soro_spt
 
     kw = dict(SOLVER, **solver)
     kw.update(t1=cfg["t1"], h_fast=cfg["h_fast"], slow_every=cfg["slow_every"], plant=plant,
               hold=hold)
 
-    def go(arm, ctrl, ref, model, noise):
+    def go(arm, ctrl, ref, model, noise, floor):
         sol = soro_spt.simulate(arm, ctrl, ref, throw=False, model=model, noise=noise, **kw)
-        return sol, records.metrics(sol, ref)
+        return sol, records.metrics(sol, ref, floor=floor)
 
-    (sol, measured), c, r = cli.compiled_run(go, arm, ctrl, ref, model_arm, noise, what=what,
+    (sol, measured), c, r = cli.compiled_run(go, arm, ctrl, ref, model_arm, noise,
+                                             jnp.asarray(float(floor)), what=what,
                                              key=("simulate", tuple(sorted(kw.items()))))
     return sol, records.run_row(sol, ref, c, r, measured=measured, **(labels or {}))
 
@@ -224,7 +228,8 @@ def _main(argv, name, config, quick, doc, quick_cost):
     results = {plant: simulate_row(arm, ctrl, ref, model_arm, cfg, plant=plant, hold=a.hold,
                                    what=f"{a.controller.upper()} on the {plant} plant",
                                    labels=dict(controller=a.controller, plant=plant,
-                                               hold=a.hold), **digital)
+                                               hold=a.hold),
+                                   floor=cli.settling_floor(a), **digital)
                for plant in plants_for(ctrl, a.quick)}
     rows = [row for _, row in results.values()]
     print()
@@ -245,7 +250,8 @@ def _main(argv, name, config, quick, doc, quick_cost):
     config_out = dict(cfg, controller=a.controller, hold=a.hold, arm="paper", model=model,
                       **cli.digital_config(a),
                       settling=dict(band=records.SETTLING_BAND,
-                                    min_dwell=records.SETTLING_MIN_DWELL), **SOLVER)
+                                    min_dwell=records.SETTLING_MIN_DWELL,
+                                    floor_factor=records.SETTLING_FLOOR_FACTOR), **SOLVER)
     units = {k: records.UNITS["max_abs_strain_deviation"] for k in extra.get(
         "decomposed_vs_full", ())}
     payload = records.write_json(

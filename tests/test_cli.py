@@ -89,20 +89,24 @@ BAD_DIGITAL = [
     (["--t1", "1", "--delay", "1"], "--delay must be shorter than the horizon (t1 = 1 s)"),
     (["--noise-seed", "-1"], "--noise-seed must be an integer >= 0, got '-1'"),
     (["--u-max", "0"], "--u-max must be a finite number > 0, got '0'"),
+    (["--noise", "1e-4,1e-3", "--floor=-1e-3"], "--floor must be a finite number >= 0"),
+    (["--floor", "1e-3"], "--floor widens the settling band for measurement noise: it needs "
+                          "--noise"),
 ]
 #: The programs and the options they take (tendon_arm and noise_delay: no --u-max, the
 #: actuators and the table bound the torques).
 DIGITAL = [(m, argv, expected) for m in (two_axis, five_axis, robustness, robust_box,
                                          tendon_arm, noise_delay)
            for argv, expected in BAD_DIGITAL
-           if not (argv[0] == "--u-max" and m in (tendon_arm, noise_delay))]
+           if not (argv[0] == "--u-max" and m in (tendon_arm, noise_delay))
+           and not (argv == ["--floor", "1e-3"] and m is noise_delay)]  # noise by default
 BAD += DIGITAL + [
     (tendon_arm, ["--u-max", "10"], "unrecognized arguments: --u-max"),
     (robust_box, ["--spectral-radius", "--noise", "1e-4,1e-3"], "--noise does not apply"),
     (rates, ["--delays", "0", "-1"], "--delays: expected an integer >= 0, got '-1'"),
     (rates, ["--delays", "1.5"], "--delays: expected an integer >= 0, got '1.5'"),
     (rates, ["--noise", "1e-4,1e-3"], "unrecognized arguments: --noise"),
-    (noise_delay, ["box", "--floor=-1e-3"], "--floor must be >= 0 (strain), got -0.001"),
+    (noise_delay, ["box", "--floor=nan"], "--floor must be a finite number >= 0"),
     (noise_delay, ["--estimator", "substeps=0.5"], "--estimator substeps must be an integer"),
 ]
 
@@ -157,7 +161,7 @@ def test_digital_kwargs_are_simulate_s_keywords():
 
     ap = cli.add_digital(cli.parser("x", ""))
     a = ap.parse_args(["--noise", "1e-4,2e-3", "--noise-seed", "3", "--delay", "0.02",
-                       "--u-max", "600"])
+                       "--u-max", "600", "--floor", "5e-3"])
     cli.check_digital(a, h_fast=0.01, t1=1.0)
     kw = cli.digital_kwargs(a)
     assert set(kw) == {"noise", "delay", "u_max"} and kw["delay"] == 0.02 and kw["u_max"] == 600.0
@@ -166,11 +170,14 @@ def test_digital_kwargs_are_simulate_s_keywords():
     assert float(noise.q_std) == 1e-4 and float(noise.qd_std) == 2e-3
     assert jnp.array_equal(jax.random.key_data(noise.key), jax.random.key_data(jax.random.key(3)))
     assert cli.digital_config(a) == dict(noise=[1e-4, 2e-3], noise_seed=3, delay=0.02,
-                                         u_max=600.0)
+                                         floor=5e-3, u_max=600.0)
+    assert cli.settling_floor(a) == 5e-3  # the settling rule's, not a simulate keyword
     plain = ap.parse_args([])  # the defaults: an ideal loop, no keywords
     cli.check_digital(plain, h_fast=0.01, t1=1.0)
     assert cli.digital_kwargs(plain) == {}
-    assert cli.digital_config(plain) == dict(noise=None, noise_seed=0, delay=0.0, u_max=None)
+    assert cli.digital_config(plain) == dict(noise=None, noise_seed=0, delay=0.0, floor=0.0,
+                                             u_max=None)
+    assert cli.settling_floor(plain) == 0.0
     nd = cli.add_digital(cli.parser("x", ""), noise_default=(1e-4, 1e-3), delay_default=0.01,
                          u_max=False).parse_args([])
     cli.check_digital(nd, h_fast=0.01, t1=1.0)

@@ -1,7 +1,8 @@
 """The experiment entry points: --help, --quick runs, JSON/Markdown/figures.
 
 Run in-process through ``main(argv)`` so that compiled simulations are shared with
-tests/test_simulate.py (executables are kept per configuration).
+other tests of the same worker (executables are kept per configuration, until
+tests/conftest.py lets a worker's programs go for memory).
 """
 
 import json
@@ -55,7 +56,8 @@ def test_two_axis_quick_writes_numbers_and_figures(tmp_path, capsys):
     assert run["status"] == 0 and run["settling_time"] < 10 and run["final_error"] < 1e-3
     assert run["peak_torque"] > 0 and d["units"]["settling_time"].startswith("s")
     assert d["config"]["pieces"] == 6 and d["config"]["kp"] == 5.0
-    assert d["config"]["settling"] == {"band": 0.02, "min_dwell": 2.0}
+    assert d["config"]["settling"] == {"band": 0.02, "min_dwell": 2.0, "floor_factor": 3.0}
+    assert d["config"]["floor"] == 0.0 and d["config"]["noise"] is None
     for name in ("strains", "backbone", "lyapunov", "error"):
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000
     out = capsys.readouterr().out

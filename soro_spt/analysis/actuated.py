@@ -22,7 +22,7 @@ from ..control import ActuatorPID, Allocated, Controller, EnergyShaping, SetPoin
 from ..kinematics import tip_pose
 from ..statics import equilibrium
 from ..simulate import simulate
-from .metrics import SETTLING_BAND, SETTLING_MIN_DWELL
+from .metrics import SETTLING_BAND, SETTLING_MIN_DWELL, settling_time
 from .model_error import ERROR_PARAMETERS, model_arm
 
 __all__ = ["ACTUATED_BOX", "ACTUATED_PARAMETERS", "scaled_offsets", "random_efforts",
@@ -91,10 +91,11 @@ def tip_targets(arm, actuation: Actuation, count: int, *, seed: int, scale, tol=
 
 
 def actuated_metrics(sol, arm, actuation, target_q, band: float = SETTLING_BAND,
-                     min_dwell: float = SETTLING_MIN_DWELL) -> dict:
+                     min_dwell: float = SETTLING_MIN_DWELL, floor=0.0) -> dict:
     """The numbers of one actuated run (pure JAX, for inside a batch): ``status``,
     ``final_error`` (max strain error at the end), ``tip_error`` (m, the tip's distance
-    to the target's at the end), ``settling_time`` (the experiments' rule),
+    to the target's at the end), ``settling_time`` (the experiments' rule,
+    :func:`~soro_spt.analysis.settling_time`, ``floor`` its noise floor),
     ``peak_effort``, ``min_effort`` (over the written efforts), ``saturated_fraction``
     (the share of samples at which the bounds clipped some effort), ``peak_clip``."""
     ref = SetPoint(target_q)
@@ -105,7 +106,7 @@ def actuated_metrics(sol, arm, actuation, target_q, band: float = SETTLING_BAND,
     return dict(status=sol.status,
                 final_error=measures.final_error(sol, ref),
                 tip_error=jnp.where(failed, jnp.nan, jnp.sqrt(jnp.sum((tip - tip_t) ** 2))),
-                settling_time=measures.settling_time(sol, ref, band, min_dwell),
+                settling_time=settling_time(sol, ref, band, min_dwell, floor),
                 peak_effort=jnp.max(sol.u), min_effort=jnp.min(sol.u),
                 saturated_fraction=jnp.mean(clipped > 0),
                 peak_clip=jnp.max(sol.records["clip"]))
@@ -113,12 +114,13 @@ def actuated_metrics(sol, arm, actuation, target_q, band: float = SETTLING_BAND,
 
 def actuated_batch(arm, actuation, controller, targets, *, t1: float, h_fast: float,
                    slow_every: int, q0=None, model=None, model_actuation=None, noise=None,
-                   delay: float = 0.0, max_steps: int = 4096, solver=None):
+                   delay: float = 0.0, max_steps: int = 4096, solver=None, floor=0.0):
     """Run ``controller`` from ``q0`` (default the unactuated equilibrium) to every row
     of ``targets`` (``(count, 6N)``) on the plant ``(arm, actuation)``, the controller's
     model ``(model, model_actuation)``; returns a dict of ``(count,)`` arrays
     (:func:`actuated_metrics`), the runs' strains ``q`` ``(count, n + 1, 6N)`` and efforts
-    ``u`` ``(count, n, m)``.
+    ``u`` ``(count, n, m)``. ``floor``: the settling rule's noise floor (strain), with
+    ``noise``.
 
     ``controller``: a :class:`~soro_spt.control.Controller`; a function of the target
     ``q_t`` (6N,) returning one (a law designed at its target inside the batch, traced:
@@ -136,6 +138,7 @@ def actuated_batch(arm, actuation, controller, targets, *, t1: float, h_fast: fl
     fixed = controller if isinstance(controller, Controller) else None
     out, (q, u) = _batch(arm, actuation, fixed, make, stacked if per_target else None,
                          jnp.asarray(targets), q0, model, model_actuation, noise,
+                         jnp.asarray(float(floor)),
                          dict(t1=t1, h_fast=h_fast, slow_every=slow_every, delay=delay,
                               max_steps=max_steps, solver=solver))
     return {k: np.asarray(v) for k, v in out.items()}, np.asarray(q), np.asarray(u)
@@ -143,7 +146,7 @@ def actuated_batch(arm, actuation, controller, targets, *, t1: float, h_fast: fl
 
 @eqx.filter_jit
 def _batch(arm, actuation, fixed, make, stacked, targets, q0, model, model_actuation, noise,
-           settings):
+           floor, settings):
     """One compiled program per arm, controller structure and settings (module level, so
     that the model-error members of a box, which differ in leaf values only, share it)."""
     def one(q_t, ctrl):
@@ -151,7 +154,7 @@ def _batch(arm, actuation, fixed, make, stacked, targets, q0, model, model_actua
         sol = simulate(arm, ctrl, SetPoint(q_t), hold="torque", actuation=actuation, model=model,
                        model_actuation=model_actuation, noise=noise, q0=q0, throw=False,
                        **settings)
-        return actuated_metrics(sol, arm, actuation, q_t), (sol.q, sol.u)
+        return actuated_metrics(sol, arm, actuation, q_t, floor=floor), (sol.q, sol.u)
     return jax.vmap(one)(targets, stacked)
 
 
