@@ -9,7 +9,6 @@ h_f = 10 ms, m = 2. The period maps are built with ``noise_inputs=True`` and sha
 compiled program; the simulations share another (zero noise is the noise-free run).
 """
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
