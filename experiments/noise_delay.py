@@ -243,8 +243,7 @@ def box(loop, groups):
                                     "peak_torque", "failure_time")}
 
     t0 = time.perf_counter()
-    rows = run_members(member, members, progress=lambda r: _print_last([
-        dict(r, substeps=substeps, floor=floor)]))
+    rows = run_members(member, members, progress=lambda r: _print_last([r]))
     print(f"{len(members)} members in {time.perf_counter() - t0:.0f} s "
           f"({substeps} RK4 substeps)", flush=True)
     return [dict(r, substeps=substeps, floor=floor) for r in rows]
