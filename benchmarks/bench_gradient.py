@@ -70,7 +70,7 @@ def _main(argv=None):
     import jax.numpy as jnp
 
     import soro_spt
-    from experiments import controllers, paper, records
+    from experiments import paper, records
     from soro_spt import measures
     from soro_spt.tune import DEFAULT_COST_WEIGHTS, log_value_and_grad
 
@@ -80,7 +80,7 @@ def _main(argv=None):
     g0 = {"kp": config["kp"], "kd": config["kd"], "tau": 1.0}
 
     def cost(gains, arm, ref, differentiation=a.mode):
-        ctrl = controllers.make(a.controller, config, partition, **gains)
+        ctrl = paper.controller(a.controller, config, partition, **gains)
         sol = soro_spt.simulate(arm, ctrl, ref, t1=a.t1, h_fast=config["h_fast"],
                                 slow_every=config["slow_every"], rtol=a.rtol, atol=a.atol,
                                 max_steps=a.max_steps, throw=False,

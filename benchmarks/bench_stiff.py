@@ -36,7 +36,7 @@ def _parse(argv):
     ap.add_argument("--kd", type=cli.positive, default=None,
                     help="PD's Kd (default: experiment 1's, 0.5)")
     ap.add_argument("--controller", choices=("pd", "robust"), default="pd",
-                    help="pd (default) or the robust regulator (experiments.controllers: "
+                    help="pd (default) or the robust regulator (soro_spt.control.registry: "
                          "its gains shaped on the arm; --kp, --kd are PD's)")
     ap.add_argument("--hold", choices=("acceleration", "torque"), default="acceleration",
                     help="acceleration (default): the law re-formed at the state between "
@@ -59,12 +59,12 @@ def _main(argv=None):
     import numpy as np
 
     import soro_spt
-    from experiments import controllers, paper
+    from experiments import paper
 
     config = dict(paper.EXPERIMENT_1, pieces=a.pieces, fast=a.pieces - 1)
     config.update({k: v for k, v in (("kp", a.kp), ("kd", a.kd)) if v is not None})
     arm, partition, ref = paper.setup(config)
-    ctrl = controllers.make(a.controller, config, partition)
+    ctrl = paper.controller(a.controller, config, partition)
     runs = {"stiff": (soro_spt.stiff_solver(), LOOSE), "dopri5": (diffrax.Dopri5(), LOOSE),
             "dopri5 tight": (diffrax.Dopri5(), TIGHT)}
     compiled, compile_s = {}, {}

@@ -35,7 +35,13 @@ __all__ = ["parser", "main", "start_jax", "check_writable", "compiling", "fmt", 
            "CliError", "positive", "positive_int", "nonnegative_int", "finite", "fraction",
            "key_values", "check_schedule", "check_fast", "compiled_run", "progress",
            "add_digital", "check_digital", "digital_kwargs", "digital_config",
-           "measurement_noise"]
+           "measurement_noise", "CONTROLLER_NAMES", "forget_compiled"]
+
+
+#: The registered controllers' names (``soro_spt.control.registry.names()``), spelled
+#: here because a parser runs before JAX may be imported (:func:`start_jax` sets what
+#: must be set first); tests/test_cli.py checks that the two agree.
+CONTROLLER_NAMES = ("spt", "pd", "ct", "robust")
 
 
 class CliError(Exception):
@@ -420,6 +426,12 @@ def compiling(what: str):
 
 
 _COMPILED = {}
+
+
+def forget_compiled() -> None:
+    """Drop the executables :func:`compiled_run` keeps for this process (e.g. to free
+    memory between test files; JAX's own caches: ``jax.clear_caches()``)."""
+    _COMPILED.clear()
 
 
 def compiled_run(fn, *args, repeat: int = 1, key=None, what: str | None = None):

@@ -36,7 +36,7 @@ from __future__ import annotations
 import os
 import time
 
-from experiments import cli, controllers, fair_table, paper, records, table1
+from experiments import cli, fair_table, paper, records, table1
 from experiments.fair_table import FAIR_MAX_STEPS  # noqa: F401 (docs/table1.md names it here)
 from experiments.table1 import CAP, CONFIGS, KD, KP, PAPER, PAPER_PRINTED, SOLVERS, STRAIN, TOLERANCES
 
@@ -56,7 +56,7 @@ COLUMNS = [("pieces", "pieces"), ("split", "fast/slow"), ("name", "controller"),
 def run_spt(pieces, fast, cfg=SPT, repeat=1):
     """The SPT row with the paper's gains: ``(record, joined Solution)``."""
     config, arm, partition, ref = table1.setup(pieces, fast)
-    ctrl = controllers.make("spt", config, partition)
+    ctrl = paper.controller("spt", config, partition)
     settings = dict(t1=cfg["t1"], h_fast=cfg["h_fast"], slow_every=cfg["slow_every"],
                     solver=table1.solver("dopri5"), max_steps=4096, **TOLERANCES)
     label = f"SPT, {pieces} pieces, {cfg['t1']:g} s"
@@ -77,7 +77,7 @@ def run_pd(pieces, cfg=PD, full=False, repeat=1, solver="dopri5", fast=None):
     from soro_spt.analysis import continuous_modes, linear_settling, wall_per_simulated_second
 
     config, arm, partition, ref = table1.setup(pieces, fast or pieces - 1)
-    ctrl = controllers.make("pd", config, partition)
+    ctrl = paper.controller("pd", config, partition)
     settings = dict(t1=cfg["t1"], h_fast=cfg["dt"], slow_every=1, solver=table1.solver(solver),
                     max_steps=100_000, **TOLERANCES)
     with cli.compiling(f"PD loop linearised at the target ({pieces} pieces)"):

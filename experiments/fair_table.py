@@ -1,5 +1,5 @@
 """The fair Table 1 (``python -m experiments.compare_pd --fair``): every controller of
-experiments.controllers has its gains tuned by soro_spt.tune (Adam on log gains, the
+soro_spt.control.registry has its gains tuned by soro_spt.tune (Adam on log gains, the
 cost soro_spt.tune.DEFAULT_COST_WEIGHTS over 10 s, --fair-steps steps from
 :func:`initial_gains`), all with the same rates (h_f = 0.01 s, h_s = 0.1 s), the same
 hold (the law re-formed at the current state between samples) and the same actuator
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 
-from experiments import cli, controllers, table1
+from experiments import cli, paper, table1
 from experiments.table1 import KD, KP, TOLERANCES
 
 #: Horizon of the tuning cost, rates, Adam settings.
@@ -25,14 +25,11 @@ FAIR_LEARNING_RATE = 0.2
 #: 10 ms of high-gain PD (Kp = Kd = 50: the step transient), hence 256; Dopri5 on a
 #: stiff loop hundreds.
 FAIR_MAX_STEPS = {"spt": 16, "stiff": 256, "dopri5": 4096}
-#: Initial gains per controller name (a controller of experiments.controllers that is
-#: not listed starts from experiments.controllers.INITIAL_GAINS or the paper's kp, kd).
+#: Initial gains per controller name (a registered controller that is not listed starts
+#: from its registry entry's ``tuning_start``).
 INITIAL_GAINS = {"spt": {"kp": KP, "kd": KD, "tau": 1.0}, "pd": {"kp": 50.0, "kd": 50.0}}
-#: The controllers of the fair table (experiments.controllers' names).
-FAIR_CONTROLLERS = tuple(controllers.CONTROLLERS)
-#: Controllers that keep the plant's viscoelastic forces in the loop (stiff: the
-#: --solver choice applies); the others invert the plant (Dopri5, one step a period).
-KEEPS_PLANT = ("pd", "robust")
+#: The controllers of the fair table (the registry's names).
+FAIR_CONTROLLERS = cli.CONTROLLER_NAMES
 COLUMNS = [("pieces", "pieces"), ("split", "fast/slow"), ("name", "controller"),
            ("gains", "tuned gains"), ("cost", "J"), ("settle", "settling (s)"),
            ("final_error", "final error"), ("peak_torque", "peak |u|"),
@@ -52,10 +49,10 @@ def add_arguments(ap):
 
 
 def initial_gains(name):
-    """Where tuning starts: INITIAL_GAINS here, else experiments.controllers'
-    INITIAL_GAINS, else the paper's kp, kd."""
-    extra = getattr(controllers, "INITIAL_GAINS", {})
-    return dict(INITIAL_GAINS.get(name) or extra.get(name) or {"kp": KP, "kd": KD})
+    """Where tuning starts: INITIAL_GAINS here, else the registry entry's tuning start."""
+    from soro_spt.control import registry
+
+    return dict(INITIAL_GAINS.get(name) or registry.entry(name).tuning_start)
 
 
 def settings(a, rows):
@@ -77,7 +74,7 @@ def tune_one(name, config, arm, partition, ref, u_max, run_settings, solver, a):
     g0 = initial_gains(name)
 
     def cost(g):
-        ctrl = controllers.make(name, config, partition, **g)
+        ctrl = paper.controller(name, config, partition, **g)
         sol = soro_spt.simulate(arm, ctrl, ref, throw=False, u_max=jnp.asarray(u_max, float),
                                 differentiation=a.fair_mode, **run_settings)
         return measures.cost(sol, ref, **DEFAULT_COST_WEIGHTS)
@@ -105,6 +102,8 @@ def tune_one(name, config, arm, partition, ref, u_max, run_settings, solver, a):
 def table(rows_cfg, paper_rows, a):
     """Tune every controller (same cost, rates, hold and bound), then simulate it until
     it settles: ``(rows, {(pieces, name): joined Solution})``."""
+    from soro_spt.control import registry
+
     names = a.fair_controllers or list(FAIR_CONTROLLERS)
     rows, sols = [], {}
     for pieces, fast, slow in rows_cfg:
@@ -112,16 +111,19 @@ def table(rows_cfg, paper_rows, a):
         u_max = max(r["peak_torque"] for r in paper_rows if r["pieces"] == pieces
                     and r["peak_torque"] is not None)
         for name in names:
-            solver = a.fair_solver if name in KEEPS_PLANT else "dopri5"
+            # a law that keeps the plant's viscoelastic forces makes a stiff loop (the
+            # --solver choice applies); the others invert the plant (Dopri5, one step)
+            keeps = registry.entry(name).keeps_plant
+            solver = a.fair_solver if keeps else "dopri5"
             run_settings = dict(FAIR, solver=table1.solver(solver), **TOLERANCES,
-                                max_steps=FAIR_MAX_STEPS[solver if name in KEEPS_PLANT else "spt"])
+                                max_steps=FAIR_MAX_STEPS[solver if keeps else "spt"])
             tuned = tune_one(name, config, arm, partition, ref, u_max,
                              run_settings, solver, a)
             if tuned is None:
                 continue
             res, tune_time = tuned
             gains = {k: float(v) for k, v in res.final_gains.items()}
-            ctrl = controllers.make(name, config, partition, **gains)
+            ctrl = paper.controller(name, config, partition, **gains)
             label = f"{name.upper()} (tuned, {solver}), {pieces} pieces, {FAIR['t1']:g} s"
             joined, parts, runs = table1.until_settled(label, arm, ctrl, ref, run_settings,
                                                        table1.confirm(None), u_max=u_max)

@@ -8,7 +8,7 @@ estimator that survives both.
     python -m experiments.noise_delay box       # the estimated law on the model box
 
 Experiment 1 (6 pieces, 4 fast / 2 slow, torques held at h_f = 0.01 s, h_s = 0.1 s, from
-the straight rod, 20 s), the robust regulator (experiments/controllers.py) shaped on a
+the straight rod, 20 s), the robust regulator (soro_spt.control.registry) shaped on a
 model with errors (``--member``, default E +7 %, viscosity -10 %, density -5.5 %, tip
 load +8 %), measurement noise ``--noise Q_STD,QD_STD`` (default 1e-4,1e-3, seed
 ``--noise-seed``) and delay ``--delay`` (default 0.01 s, one fast period).
@@ -103,9 +103,7 @@ class Loop:
                            throw=False, **SOLVER)
 
     def regulator(self, model):
-        from experiments import controllers
-
-        return controllers.make("robust", self.cfg, self.partition, model=model,
+        return paper.controller("robust", self.cfg, self.partition, model=model,
                                 ramp=self.a.ramp)
 
     def estimated(self, model, substeps=None):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["EXPERIMENT_1", "EXPERIMENT_2", "TABLE_1", "PAPER_TABLE_1_TIMES", "setup"]
+__all__ = ["EXPERIMENT_1", "EXPERIMENT_2", "TABLE_1", "PAPER_TABLE_1_TIMES", "controller", "setup"]
 
 #: Experiment 1: two-axis strain regulation, 6 pieces (4 fast / 2 slow), Kp = 5, Kd = 0.5.
 EXPERIMENT_1 = dict(pieces=6, fast=4, kp=5.0, kd=0.5, strain=(0.0, 0.0, 0.0, 1.0, 0.5, 0.0),
@@ -36,3 +36,24 @@ def setup(config: dict, **arm_overrides):
     arm = soro_spt.paper_arm(config["pieces"], **arm_overrides)
     partition = soro_spt.Partition.proximal(config["pieces"], config["fast"])
     return arm, partition, soro_spt.SetPoint.uniform(config["pieces"], config["strain"])
+
+
+def controller(name: str, config: dict, partition, *, model=None, **gains):
+    """The registry's controller ``name`` (``soro_spt.control.registry.make``) with the
+    configuration's gains (``kp``, ``kd``, ``robust_gains``) as defaults and its set point;
+    ``gains`` override them. ``model``: the arm a law that designs its gains on a model
+    designs them on (default the configuration's paper arm); the other laws have no model
+    of their own and do not take it (their model error is the run's ``model_arm``)."""
+    import soro_spt
+    from soro_spt.control import registry
+
+    entry = registry.entry(name)
+    defaults = dict(kp=config["kp"], kd=config["kd"], **config.get("robust_gains", {}))
+    extra = {}
+    if entry.designs_on_model:
+        if "strain" not in config:
+            raise ValueError(f"the {name} controller needs the configuration's set point "
+                             "(config['strain']) to shape its gains")
+        extra = dict(model=soro_spt.paper_arm(config["pieces"]) if model is None else model,
+                     set_point=soro_spt.SetPoint.uniform(config["pieces"], config["strain"]))
+    return registry.make(name, partition, defaults=defaults, **extra, **gains)

@@ -5,7 +5,7 @@ slow period, on a grid of fast periods ``h_f`` and rate ratios ``m = h_s / h_f``
     python -m experiments.rates --controllers spt pd --holds torque
     python -m experiments.rates --quick --holds torque --delays 0 1 2
 
-For each controller (experiments/controllers.py, experiment 1's gains on its arm:
+For each controller (soro_spt.control.registry, experiment 1's gains on its arm:
 6 pieces, 4 fast / 2 slow, experiments/paper.py) and each hold (``acceleration``:
 targets held, torque re-formed from the model between samples; ``torque``: zero-order
 hold of the torque), the closed loop of :func:`soro_spt.simulate` over one slow period,
@@ -58,10 +58,8 @@ QUICK_COST = ("the paper's two laws (pd, spt; --controllers for more), both hold
 # ---------------------------------------------------------------- command line
 
 def _parse(argv):
-    from experiments import controllers
-
     ap = cli.parser("experiments.rates", __doc__, quick=QUICK_COST)
-    names = sorted(controllers.CONTROLLERS)
+    names = list(cli.CONTROLLER_NAMES)
     ap.add_argument("--controllers", nargs="+", choices=names, default=None, metavar="NAME",
                     help=f"controllers (default all: {' '.join(names)}; --quick: "
                          f"{' '.join(QUICK_CONTROLLERS)})")
@@ -91,15 +89,13 @@ def _main(argv):
     a = _parse(argv)
     cli.check_writable(json_path=a.json, folders=() if a.no_figures else (a.out,))
     cli.start_jax(a)
-    from experiments import controllers
-
     from soro_spt.analysis import period_map, spectral_radius
 
     arm, partition, reference = paper.setup(CONFIG)
     rows, timings = [], {}
     t_all = time.perf_counter()
     for name in a.controllers:
-        ctrl = controllers.make(name, CONFIG, partition)
+        ctrl = paper.controller(name, CONFIG, partition)
         t0 = time.perf_counter()
         for hold, h, m, d in itertools.product(a.holds, a.h_fast, a.slow_every, a.delays):
             late = f", delay {d} periods" if d else ""

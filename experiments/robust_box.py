@@ -53,11 +53,9 @@ def members(groups=GROUPS):
 
 
 def _arguments():
-    from experiments import controllers
-
     ap = cli.parser(f"experiments.{NAME}", __doc__, quick=QUICK_COST)
-    ap.add_argument("--controller", choices=sorted(controllers.CONTROLLERS), default="robust",
-                    help="the control law (experiments/controllers.py; default %(default)s)")
+    ap.add_argument("--controller", choices=cli.CONTROLLER_NAMES, default="robust",
+                    help="the control law (soro_spt.control.registry; default %(default)s)")
     ap.add_argument("--experiment", type=int, choices=sorted(EXPERIMENTS), default=1,
                     help="the paper's configuration (experiments/paper.py; default %(default)s)")
     ap.add_argument("--hold", choices=["acceleration", "torque"], default="torque",
@@ -71,7 +69,7 @@ def _arguments():
     ap.add_argument("--members", nargs="+", choices=GROUPS, default=list(GROUPS),
                     help="which members of the box (default all 25)")
     ap.add_argument("--gain", action="append", default=[], metavar="KEY=VALUE",
-                    help="a gain of the controller (experiments/controllers.py), repeatable")
+                    help="a gain of the controller (soro_spt.control.registry), repeatable")
     ap.add_argument("--spectral-radius", action="store_true",
                     help="spectral radius of the linearised one-slow-period map at the target "
                          "(torque hold) instead of the runs")
@@ -180,9 +178,9 @@ def _main(argv):
                            "not apply (--delay and --u-max do)")
     cli.check_writable(json_path=a.json)
     cli.start_jax(a)
-    from experiments import controllers
+    from soro_spt.control import registry
 
-    controllers.check_gains(a.controller, gains)
+    registry.check_gains(a.controller, gains)
     import numpy as np
 
     label = (f"{a.controller}, experiment {a.experiment if not a.quick else 1} "

@@ -32,7 +32,6 @@ parameter's error, one curve per controller; failures as crosses at the top) and
 from __future__ import annotations
 
 import argparse
-import inspect
 import os
 import time
 
@@ -47,8 +46,6 @@ CORNERS = dict(young=0.2, viscosity=0.2, density=0.1, tip_force=0.1)
 SPAN = 0.2
 FULL = dict(values=17, t1=20.0, corners=True)
 QUICK = dict(values=3, t1=4.0, corners=False)
-#: The experiments' settling rule (experiments.records).
-BAND, MIN_DWELL = records.SETTLING_BAND, records.SETTLING_MIN_DWELL
 QUICK_COST = ("3 values per parameter (-20, 0, +20 %%), no corners, 4 s simulated instead "
               "of 20 s: 9 members per controller, each controller compiling its batched "
               "loop once; a re-run with the same --out loads the finished chunks")
@@ -57,20 +54,13 @@ OUTPUTS = ("settling_time", "final_error", "peak_torque", "status", "failure_tim
            "max_steps_per_period")
 
 
-def _takes_model(name: str) -> bool:
-    from experiments import controllers
-
-    maker = controllers.CONTROLLERS[name]
-    return "model" in inspect.signature(maker).parameters
-
-
 def controller_for(name: str, config: dict, partition, model, **gains):
-    """``experiments.controllers`` by name with ``gains``; a maker that designs its gains
-    on a model (``model=``) designs them on the controller's (wrong) model."""
-    from experiments import controllers
+    """The registry's controller ``name`` with ``gains``; a law that designs its gains on
+    a model (``designs_on_model``) designs them on the controller's (wrong) model."""
+    from soro_spt.control import registry
 
-    extra = dict(model=model) if _takes_model(name) else {}
-    return controllers.make(name, config, partition, **extra, **gains)
+    extra = dict(model=model) if registry.entry(name).designs_on_model else {}
+    return paper.controller(name, config, partition, **extra, **gains)
 
 
 def member_function(name: str, config: dict, plant, partition, reference, **settings):
@@ -90,10 +80,8 @@ def member_function(name: str, config: dict, plant, partition, reference, **sett
 # ---------------------------------------------------------------- command line
 
 def _parse(argv):
-    from experiments import controllers
-
     ap = cli.parser("experiments.robustness", __doc__, quick=QUICK_COST)
-    names = sorted(controllers.CONTROLLERS)
+    names = list(cli.CONTROLLER_NAMES)
     ap.add_argument("--controllers", nargs="+", choices=names, default=None, metavar="NAME",
                     help=f"controllers (default all: {' '.join(names)})")
     ap.add_argument("--values", type=cli.positive_int, default=None,
@@ -134,6 +122,7 @@ def _main(argv):
     jax = cli.start_jax(a, host_devices=os.cpu_count())
 
     from soro_spt.analysis import error_sweeps, model_arm, summarise_members
+    from soro_spt.control import registry
     from soro_spt.sweep import batch_size, shared_chunk_size, sweep, tree_digest
 
     cfg = CONFIG
@@ -144,7 +133,8 @@ def _main(argv):
     settings = dict(arm="paper", pieces=cfg["pieces"], fast=cfg["fast"], kp=cfg["kp"],
                     kd=cfg["kd"], strain=list(cfg["strain"]), t1=a.t1, h_fast=cfg["h_fast"],
                     slow_every=cfg["slow_every"], hold="torque", plant="full",
-                    max_steps=a.max_steps, band=BAND, min_dwell=MIN_DWELL,
+                    max_steps=a.max_steps, band=records.SETTLING_BAND,
+                    min_dwell=records.SETTLING_MIN_DWELL,
                     nominal=dict(young=110e3, viscosity=3e3, density=2000.0, tip_force=10.0),
                     span=SPAN, corners=CORNERS)
     digital, digital_kw = cli.digital_config(a), cli.digital_kwargs(a)
@@ -163,7 +153,7 @@ def _main(argv):
         meta = dict(settings, **loop, controller=name,
                     controller_type=type(nominal_ctrl).__name__,
                     controller_digest=tree_digest(nominal_ctrl),
-                    designed_on_model=_takes_model(name))
+                    designed_on_model=registry.entry(name).designs_on_model)
         t0 = time.perf_counter()
         print(f"{name}: {sum(batch_size(s) for s in sets.values())} members in "
               f"{len(sets)} sweeps (the first chunk compiles the batched loop)", flush=True)

@@ -31,10 +31,8 @@ QUICK_COST = ("SPT only, 3 x 3 grid, 8 s horizon (mostly compiling the batched c
 
 
 def _parse(argv=None):
-    from experiments import controllers
-
     ap = cli.parser("experiments.sweep_gains", __doc__, quick=QUICK_COST)
-    names = sorted(controllers.CONTROLLERS)
+    names = list(cli.CONTROLLER_NAMES)
     ap.add_argument("--controller", nargs="+", choices=names + ["both"], default=None,
                     help="controllers to sweep (both = spt pd; default both, --quick spt)")
     ap.add_argument("--pieces", type=cli.positive_int, default=CONFIG["pieces"],
@@ -105,12 +103,11 @@ def member_function(controller: str, arm, partition, reference, a):
 
     ``a``: ``t1``, ``h_fast``, ``slow_every``, ``rtol``, ``atol``, ``max_steps``,
     ``band`` (and optionally ``min_dwell``); the controller comes from
-    ``experiments.controllers`` with the member's gains.
+    ``paper.controller`` with the member's gains.
     """
     import jax.numpy as jnp
 
     import soro_spt
-    from experiments import controllers
     from soro_spt import measures
     from soro_spt.tune import DEFAULT_COST_WEIGHTS
 
@@ -118,7 +115,7 @@ def member_function(controller: str, arm, partition, reference, a):
     config = {"pieces": arm.num_pieces, "kp": 1.0, "kd": 1.0}
 
     def run(m):
-        c = controllers.make(controller, config, partition, kp=m["kp"], kd=m["kd"])
+        c = paper.controller(controller, config, partition, kp=m["kp"], kd=m["kd"])
         two_rate = getattr(c, "partition", None) is not None
         sol = soro_spt.simulate(arm, c, reference, t1=a.t1, h_fast=a.h_fast,
                                 slow_every=a.slow_every if two_rate else 1, rtol=a.rtol,
@@ -151,7 +148,6 @@ def _main(argv):
                                    num_processes=a.num_processes, process_id=a.process_id)
     import numpy as np
 
-    from experiments import controllers
     from soro_spt.sweep import grid, sweep
     from soro_spt.tune import DEFAULT_COST_WEIGHTS
 
@@ -161,8 +157,8 @@ def _main(argv):
     kd = np.geomspace(a.kd[0], a.kd[1], int(a.kd[2]))
     params = grid(kp=kp, kd=kd)
     for name in a.controllers:  # bad gains fail here, before anything compiles
-        controllers.make(name, cfg, partition, kp=kp[0], kd=kd[0])
-        controllers.make(name, cfg, partition, kp=kp[-1], kd=kd[-1])
+        paper.controller(name, cfg, partition, kp=kp[0], kd=kd[0])
+        paper.controller(name, cfg, partition, kp=kp[-1], kd=kd[-1])
     lead = jax.process_index() == 0
     results, rows, timings = {}, [], {}
     settings = {"arm": "paper", "pieces": a.pieces, "fast": a.fast, "strain": list(a.strain),

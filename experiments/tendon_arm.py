@@ -158,7 +158,7 @@ def _controllers(arm, act, n, names):
     import soro_spt
     from soro_spt.analysis.actuated import actuator_controllers
 
-    from experiments.controllers import ROBUST_DEFAULTS, make
+    from soro_spt.control import registry
 
     config = dict(PAPER_CONFIG.get(n, paper.EXPERIMENT_1), pieces=n)
     config["fast"] = min(config["fast"], n - 1)
@@ -167,14 +167,11 @@ def _controllers(arm, act, n, names):
     full = {}
     for name in names:
         if name in ("spt", "pd"):
-            full[name] = soro_spt.Allocated(make(name, config, partition))
+            full[name] = soro_spt.Allocated(paper.controller(name, config, partition))
         elif name == "robust":
-            g = dict(ROBUST_DEFAULTS)
-            ki = g.pop("ki")
-
-            def robust(q_t, model=arm, g=g, ki=ki):
-                return soro_spt.Allocated(soro_spt.RobustStrainRegulator.shaped(
-                    partition, model, q_t, ki_fast=ki, ki_slow=ki, **g))
+            def robust(q_t, model=arm):
+                return soro_spt.Allocated(registry.make(
+                    "robust", partition, set_point=soro_spt.SetPoint(q_t), model=model))
             full[name] = robust
     out.update(full)
     return {name: out[name] for name in names}

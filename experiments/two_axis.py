@@ -3,7 +3,7 @@
 6 pieces (paper arm: 2 m, r = 0.1 m, underwater, 10 N tip load along base +y),
 4 proximal fast / 2 distal slow, Kp = 5, Kd = 0.5, xi^d = [0, 0, 0, 1, 0.5, 0] on
 every piece, from the straight rod at rest (experiments/paper.py). The controller
-(--controller, experiments/controllers.py; default the multi-rate SPT law,
+(--controller, soro_spt.control.registry; default the multi-rate SPT law,
 h_f = 0.01 s, h_s = 0.1 s) runs on the full plant and, for a controller with a
 fast/slow partition, on the paper's decomposed scheme. --model gives the
 controller a wrong arm (the plant stays the paper's). The digital loop: --noise
@@ -39,16 +39,10 @@ SOLVER = dict(rtol=1e-6, atol=1e-8, max_steps=4096)
 QUICK_COST = "the full plant only, h_f = 0.02 s (its cost is mostly compilation)"
 
 
-def controller_names():
-    from experiments import controllers
-
-    return sorted(controllers.CONTROLLERS)
-
-
 def arguments(name: str, doc: str, quick_cost: str = QUICK_COST):
     ap = cli.parser(f"experiments.{name}", doc, quick=quick_cost)
-    ap.add_argument("--controller", choices=controller_names(), default="spt",
-                    help="the control law (experiments/controllers.py; default %(default)s)")
+    ap.add_argument("--controller", choices=cli.CONTROLLER_NAMES, default="spt",
+                    help="the control law (soro_spt.control.registry; default %(default)s)")
     ap.add_argument("--hold", choices=["acceleration", "torque"], default="acceleration",
                     help="what the sampler holds between samples (docs/controllers.md)")
     ap.add_argument("--t1", type=cli.positive, default=None, metavar="S",
@@ -85,10 +79,9 @@ def build(cfg: dict, controller: str = "spt", model: dict | None = None):
     or the library's ``ValueError`` for a value it rejects; compiles nothing."""
     import soro_spt
 
-    from experiments import controllers
 
     arm, partition, ref = paper.setup(cfg)
-    ctrl = controllers.make(controller, cfg, partition)
+    ctrl = paper.controller(controller, cfg, partition)
     model_arm = None
     if model:
         keys = model_keys()

@@ -99,5 +99,5 @@ def _release_compiled_programs():
     jax.clear_caches()
     cli = sys.modules.get("experiments.cli")  # the programs' own cache of compiled runs
     if cli is not None:
-        cli._COMPILED.clear()
+        cli.forget_compiled()
     gc.collect()

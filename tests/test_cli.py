@@ -230,10 +230,13 @@ def test_subprocess_exit_status_and_single_line():
 def test_help_imports_no_jax():
     code = """
 import sys
-from experiments import two_axis, five_axis, sweep_gains, tune_gains, gradient_check, tendon_arm
+from experiments import (compare_pd, five_axis, gradient_check, noise_delay, rates,
+                         robust_box, robustness, sweep_gains, tendon_arm, tune_gains, two_axis)
 from benchmarks import bench_compile, bench_regulation
-for m in (two_axis, five_axis, sweep_gains, tune_gains, gradient_check, tendon_arm,
-          bench_regulation, bench_compile):
+# importing a program must not start JAX either: start_jax sets what must come first
+# (the XLA flags, host devices, equinox's error mode)
+for m in (compare_pd, five_axis, gradient_check, noise_delay, rates, robust_box, robustness,
+          sweep_gains, tendon_arm, tune_gains, two_axis, bench_regulation, bench_compile):
     try:
         m.main(["--help"])
     except SystemExit as e:
@@ -316,3 +319,11 @@ def test_tendon_arm_model_keys_are_the_library_s():
     from soro_spt.analysis import ACTUATED_PARAMETERS
 
     assert tendon_arm.MODEL_KEYS == ACTUATED_PARAMETERS
+
+
+def test_the_programs_name_the_registered_controllers():
+    """cli.CONTROLLER_NAMES (parsers run before JAX starts) is the registry's list."""
+    from experiments import cli
+    from soro_spt.control import registry
+
+    assert list(cli.CONTROLLER_NAMES) == registry.names()

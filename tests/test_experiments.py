@@ -157,23 +157,24 @@ def test_robustness_entry_point_tiny_and_resume(tmp_path, capsys):
 
 
 def test_experiments_make_the_robust_regulator_with_a_ramp():
-    """experiments.controllers' robust maker (tests/test_scheduled.py: the regulator)."""
-    from experiments import controllers, paper
+    """paper.controller: a configuration's gains and set point into the registry
+    (tests/test_registry.py: the registry; tests/test_scheduled.py: the regulator)."""
+    from experiments import paper
     from soro_spt.control import RobustStrainRegulator, ScheduledStrainRegulator
     from soro_spt.partition import Partition
 
     small = dict(paper.EXPERIMENT_1, pieces=2, fast=1)
     part = Partition.proximal(2, 1)
-    c = controllers.make("robust", small, part, ramp=2.0)
+    c = paper.controller("robust", small, part, ramp=2.0)
     assert isinstance(c, ScheduledStrainRegulator) and float(c.ramp) == 2.0
-    assert type(controllers.make("robust", small, part)) is RobustStrainRegulator
+    assert type(paper.controller("robust", small, part)) is RobustStrainRegulator
     # A configuration's own default (experiment 2 ramps), overridden by a gain.
-    c = controllers.make("robust", dict(small, robust_gains=dict(ramp=3.0)), part)
+    c = paper.controller("robust", dict(small, robust_gains=dict(ramp=3.0)), part)
     assert float(c.ramp) == 3.0
-    c = controllers.make("robust", dict(small, robust_gains=dict(ramp=3.0)), part, ramp=0.0)
+    c = paper.controller("robust", dict(small, robust_gains=dict(ramp=3.0)), part, ramp=0.0)
     assert type(c) is RobustStrainRegulator
     with pytest.raises(ValueError, match="shape_from must be 'target'"):
-        controllers.make("robust", small, part, ramp=2.0, shape_from="start")
+        paper.controller("robust", small, part, ramp=2.0, shape_from="start")
 
 
 def test_experiments_run_the_decomposed_plant_only_with_a_coupling():

@@ -6,7 +6,7 @@ Experiment 1's arm (6 pieces, 4 fast / 2 slow): the torque-hold instability of S
 from its light distal pieces and does not show on a 2-piece arm, so the test uses the
 paper's. Each case compiles one Jacobian function and one simulation (minutes on a busy
 2-core CPU): marked slow. The controllers and configuration are the paper's (as in
-experiments.paper and experiments.controllers), built here from the library.
+experiments.paper and soro_spt.control.registry), built here from the library.
 """
 
 import numpy as np

@@ -19,7 +19,9 @@ r"""Strain-regulation controllers under one sampled-controller protocol.
 - :mod:`~soro_spt.control.actuator_lqr`: :class:`ActuatorLQR`, a digital LQR of the
   actuated, sampled linearisation at the target;
 - :mod:`~soro_spt.control.allocation`: :class:`Allocated`, a full-force law's command
-  mapped to the actuators' efforts.
+  mapped to the actuators' efforts;
+- :mod:`~soro_spt.control.registry`: the full-force laws by name, their gains, defaults
+  and declared properties (``make("robust", partition, set_point=, model=)``).
 
 Gains are array leaves (``jax.vmap``/``jax.grad`` reach them); build batches with
 ``eqx.filter_vmap`` over the constructors. Derivations: docs/controllers.md.
