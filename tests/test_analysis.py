@@ -10,7 +10,7 @@ from soro_spt import analysis
 from soro_spt.control import SetPoint
 from soro_spt.simulate import Solution
 
-import _small_loop
+import helpers
 
 
 def _solution(ts, q, u=None, status=0, steps=None, held=None, failure_time=np.nan):
@@ -142,7 +142,7 @@ def test_join_offsets_times_and_keeps_the_first_failure():
 def test_simulate_until_joined_equals_one_long_run():
     """Two 0.5 s runs, the second continuing from the first's end, equal one 1 s run
     (the same loop; only the first step of the continuation differs, far below 1e-6)."""
-    arm, partition, ref = _small_loop.setup()
+    arm, partition, ref = helpers.setup()
     ctrl = soro_spt.PDController(5.0, 0.5)
     run = dict(h_fast=0.01, slow_every=5, rtol=1e-8, atol=1e-10)
     joined, parts = analysis.simulate_until(arm, ctrl, ref, t1=0.5, confirm=1e9, cap=1.0,
@@ -206,7 +206,7 @@ def test_model_arm_scales_one_parameter_each():
 
 
 def test_period_map_input_checks():
-    arm, partition, ref = _small_loop.setup()
+    arm, partition, ref = helpers.setup()
     ctrl = soro_spt.PDController(5.0, 0.5)
     with pytest.raises(ValueError, match="h_fast must be a number > 0"):
         analysis.period_map(arm, ctrl, ref, h_fast=0.0)
@@ -226,7 +226,7 @@ def test_period_map_spt_acceleration_hold_is_the_sampled_design():
     """Targets held, exact model, small arm: the slow piece is the sampled double
     integrator e'' = -2 e' - e with the acceleration held for h_s = 0.1 s, whose poles are
     the roots of l^2 - 1.795 l + 0.805 (0.92 and 0.875); the fast loop's are smaller."""
-    arm, partition, ref = _small_loop.setup()
+    arm, partition, ref = helpers.setup()
     ctrl = soro_spt.SPTController(partition, soro_spt.FastBackstepping(5.0, 0.5),
                                   soro_spt.SlowBackstepping(tau=1.0))
     pm = analysis.period_map(arm, ctrl, ref, h_fast=0.01, slow_every=10)

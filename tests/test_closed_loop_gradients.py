@@ -1,5 +1,5 @@
 """Gradients of the closed-loop cost through the real multi-rate closed loop (the small
-arm and horizon of tests/_small_loop.py), in both modes, against central
+arm and horizon of tests/helpers.py), in both modes, against central
 differences; tuning lowers the cost. The gains -> Solution map is built here from the
 library (what experiments.tune_gains does at full size). Its own file: the reverse-mode
 program is the suite's longest compilation, and whole files are what the test workers
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import soro_spt
-from _small_loop import PAPER_GAINS, RUN, setup
+from helpers import PAPER_GAINS, RUN, setup
 from soro_spt import measures
 from soro_spt.control import FastBackstepping, SlowBackstepping, SPTController
 from soro_spt.tune import DEFAULT_COST_WEIGHTS, log_cost, tune

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import soro_spt
-from _small_loop import RUN, setup
+from helpers import RUN, setup
 from soro_spt import measures
 from soro_spt.control import FastBackstepping, SPTController
 from soro_spt.sweep import grid, members, sweep

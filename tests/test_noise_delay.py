@@ -20,7 +20,7 @@ from soro_spt.analysis.sensor import Sensed
 from soro_spt.control import Estimated
 from soro_spt.control.kalman import filter_riccati, kalman_gain
 
-import _small_loop
+import helpers
 
 H, M = 0.01, 2
 RUN = dict(h_fast=H, slow_every=M, hold="torque")
@@ -66,7 +66,7 @@ def test_filter_riccati_solves_the_filter_equation():
 # ---------------------------------------------------------------- bad input, before compiling
 
 def test_bad_noise_and_delay_raise_before_compiling():
-    arm, partition, ref = _small_loop.setup()
+    arm, partition, ref = helpers.setup()
     pd = soro_spt.PDController(5.0, 0.5)
     with pytest.raises(ValueError, match=r"delay must be a whole number of fast periods "
                                          r"\(h_fast = 0.01 s\), got delay = 0.015 s"):
@@ -97,7 +97,7 @@ def test_bad_noise_and_delay_raise_before_compiling():
 # ---------------------------------------------------------------- the delayed, noisy loop
 
 def _robust(omega):
-    arm, partition, ref = _small_loop.setup()
+    arm, partition, ref = helpers.setup()
     return soro_spt.RobustStrainRegulator.shaped(partition, arm, ref.q, omega=omega,
                                                  ki_fast=1.0, ki_slow=1.0)
 
@@ -105,7 +105,7 @@ def _robust(omega):
 @pytest.fixture(scope="module")
 def delayed_maps():
     """The period maps of the two loops with one period of delay (one program)."""
-    arm, _, ref = _small_loop.setup()
+    arm, _, ref = helpers.setup()
     return {omega: analysis.period_map(arm, _robust(omega), ref, delay=H, noise_inputs=True,
                                        **RUN) for omega in (20.0, 40.0)}
 
@@ -114,7 +114,7 @@ def _run(omega, pm, dz=None, noise=None):
     """``simulate`` with its own delay line (one period) from the fixed point of ``pm``
     plus ``dz`` in ``q``; ``noise``: (key, q_std, qd_std) or none (zero noise: the same
     program)."""
-    arm, _, ref = _small_loop.setup()
+    arm, _, ref = helpers.setup()
     n = pm.n
     q0 = jnp.asarray(pm.z[:n] + (0.0 if dz is None else dz))
     key, q_std, qd_std = noise or (jax.random.key(0), 0.0, 0.0)
@@ -128,8 +128,8 @@ def _run(omega, pm, dz=None, noise=None):
 def test_spectral_radius_with_delay_predicts_whether_the_delayed_loop_settles(delayed_maps):
     """Radius < 1 iff simulate(..., delay=h_f) returns to the target from a small
     perturbation: omega = 20 settles, omega = 40 does not."""
-    _, _, ref = _small_loop.setup()
-    dz = 1e-4 * np.random.default_rng(0).standard_normal(_small_loop.PIECES * 6)
+    _, _, ref = helpers.setup()
+    dz = 1e-4 * np.random.default_rng(0).standard_normal(helpers.PIECES * 6)
     rho = {omega: pm.spectral_radius for omega, pm in delayed_maps.items()}
     assert rho[20.0] < 1 < rho[40.0]
     for omega, pm in delayed_maps.items():
@@ -164,7 +164,7 @@ def test_noise_floor_matches_a_long_noisy_delayed_run(delayed_maps):
 def test_sensed_controller_is_the_simulators_delay_line():
     """What period_map linearises: the controller around Sensed (delay line in its held
     pytree) run without the simulator's delay is the run with it."""
-    arm, _, ref = _small_loop.setup()
+    arm, _, ref = helpers.setup()
     ctrl = _robust(20.0)
     kw = dict(t1=0.2, **RUN)
     raw = soro_spt.simulate(arm, ctrl, ref, delay=2 * H, **kw)
@@ -178,7 +178,7 @@ def test_a_reader_taking_over_a_run_continues_it():
     """Reader.taking_over: a reader (Sensed, no delay, no perturbation: it reads the true
     state) that takes over a run of its inner controller at its end continues it as the
     inner controller alone, restarted there, does."""
-    arm, _, ref = _small_loop.setup()
+    arm, _, ref = helpers.setup()
     ctrl = _robust(20.0)
     kw = dict(t1=0.2, **RUN)
     first = soro_spt.simulate(arm, ctrl, ref, **kw)
@@ -197,12 +197,12 @@ def test_a_reader_taking_over_a_run_continues_it():
 # ---------------------------------------------------------------- the estimator in the loop
 
 def _estimated(omega, delay, **kw):
-    arm, _, ref = _small_loop.setup()
+    arm, _, ref = helpers.setup()
     return Estimated.design(_robust(omega), arm, ref, h_fast=H, delay=delay, **NOISE, **kw)
 
 
 def _estimated_run(ctrl, delay, noise=None, q0=None):
-    arm, _, ref = _small_loop.setup()
+    arm, _, ref = helpers.setup()
     return soro_spt.simulate(arm, ctrl, ref, t1=T_RUN, q0=q0, delay=delay, noise=noise,
                              throw=False, **RUN)
 
@@ -218,7 +218,7 @@ def test_estimator_predicts_the_delay_away_on_its_exact_model():
     law reads at every sample is the plant's true state there (to 1e-3 of what the
     delay alone makes the reading miss by), and the loop the raw delay destabilises
     (omega = 40: its radius with one period is > 1, above) settles with the estimate."""
-    _, _, ref = _small_loop.setup()
+    _, _, ref = helpers.setup()
     sol = _estimated_run(_estimated(40.0, 2 * H, substeps=SUBSTEPS), 2 * H)
     assert int(sol.status) == 0
     q, est = np.asarray(sol.q)[:-1], np.asarray(sol.records["estimate_q"])
@@ -238,7 +238,7 @@ def test_estimator_survives_noise_and_delay_at_its_predicted_floor():
     within a factor 2 of the noise floor the linearised estimated loop predicts
     (measured 7.7e-4, predicted 7.5e-4), and its estimate is nearer the true state than
     a measurement is (RMS below q_std / 2; measured 0.39 q_std)."""
-    arm, _, ref = _small_loop.setup()
+    arm, _, ref = helpers.setup()
     est = _estimated(40.0, 2 * H)
     floor = analysis.noise_floor(arm, est, ref, delay=2 * H, **NOISE, **RUN)
     assert floor.spectral_radius < 1

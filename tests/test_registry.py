@@ -5,7 +5,7 @@ import equinox as eqx
 import numpy as np
 import pytest
 
-import _small_loop
+import helpers
 from soro_spt.arm import rest_strain
 from soro_spt.control import (ComputedTorqueController, PDController, RobustStrainRegulator,
                               ScheduledStrainRegulator, SPTController, registry)
@@ -15,7 +15,7 @@ TYPES = {"spt": SPTController, "pd": PDController, "ct": ComputedTorqueControlle
 
 
 def _kw(name):
-    arm, partition, ref = _small_loop.setup()
+    arm, partition, ref = helpers.setup()
     extra = dict(model=arm, set_point=ref) if registry.entry(name).designs_on_model else {}
     return partition, extra
 
@@ -42,7 +42,7 @@ def test_gains_override_defaults_which_override_the_entry():
 
 
 def test_the_robust_law_is_designed_on_the_model_it_is_given():
-    arm, partition, ref = _small_loop.setup()
+    arm, partition, ref = helpers.setup()
     heavy = eqx.tree_at(lambda a: a.density, arm, 2.0 * arm.density)
     a = registry.make("robust", partition, set_point=ref, model=arm)
     b = registry.make("robust", partition, set_point=ref, model=heavy)
@@ -72,7 +72,7 @@ def test_bad_gains_are_refused_by_name(name, gains, match):
 
 
 def test_the_model_goes_only_to_a_law_that_designs_on_one():
-    arm, partition, ref = _small_loop.setup()
+    arm, partition, ref = helpers.setup()
     with pytest.raises(ValueError, match="the robust controller designs its gains on a model"):
         registry.make("robust", partition, set_point=ref)
     with pytest.raises(ValueError, match="the pd controller does not design its gains on a "
