@@ -12,7 +12,7 @@
 - :func:`compiling`: prints ``compiling <what> ... (N s)``; :func:`compiled_run`
   compiles ahead of time and times the run; :func:`progress`: a tqdm bar.
 - argument types and checks: :func:`positive`, :func:`positive_int`, :func:`finite`,
-  :func:`fraction`, :func:`key_values` (``KEY=VALUE`` options), :func:`check_schedule`,
+  :func:`fraction`, :func:`key_values` (``KEY=VALUE`` options), :func:`gain_values`, :func:`check_schedule`,
   :func:`check_fast`.
 - the digital loop's options: :func:`add_digital` (``--noise``, ``--noise-seed``,
   ``--delay``, ``--u-max``), :func:`check_digital` (before JAX starts),
@@ -35,7 +35,7 @@ __all__ = ["parser", "main", "start_jax", "check_writable", "compiling", "fmt", 
            "CliError", "positive", "positive_int", "nonnegative_int", "finite", "fraction",
            "key_values", "check_schedule", "check_fast", "compiled_run", "progress",
            "add_digital", "check_digital", "digital_kwargs", "digital_config",
-           "measurement_noise", "CONTROLLER_NAMES", "forget_compiled"]
+           "measurement_noise", "CONTROLLER_NAMES", "forget_compiled", "gain_values"]
 
 
 #: The registered controllers' names (``soro_spt.control.registry.names()``), spelled
@@ -108,6 +108,25 @@ def finite(text: str) -> float:
 def fraction(text: str) -> float:
     """argparse type: a number in (0, 1)."""
     return _number(text, float, lambda v: 0 < v < 1, "a number in (0, 1)")
+
+
+def gain_values(items, option: str = "--gain") -> dict:
+    """``["KEY=VALUE", ...]`` to ``{KEY: float, or the text of a design choice}`` (e.g.
+    ``omega=4``, ``feedforward_rate=slow``); the controller checks them
+    (``soro_spt.control.registry.check_gains``). Repeated keys are refused."""
+    out = {}
+    for item in items or ():
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise CliError(f"{option}: expected KEY=VALUE, got {item!r}")
+        if key in out:
+            raise CliError(f"{option}: {key!r} given twice")
+        try:
+            out[key] = float(value)
+        except ValueError:  # a design choice by name
+            out[key] = value.strip()
+    return out
 
 
 def key_values(items, option: str = "--model", allowed=None) -> dict:

@@ -64,6 +64,9 @@ def _arguments():
                     help="horizon, s (default %(default)s)")
     ap.add_argument("--ramp", type=cli.finite, default=0.0, metavar="S",
                     help="the regulator's path to the set point, s (default 0: none)")
+    ap.add_argument("--gain", action="append", default=[], metavar="KEY=VALUE",
+                    help="a gain of the robust regulator (soro_spt.control.registry: omega, "
+                         "zeta, gravity_margin, ki, ...), repeatable")
     ap.add_argument("--member", action="append", default=[], metavar="KEY=VALUE",
                     help="the controller model's relative errors (young, viscosity, density, "
                          "tip_force; default the issue's)")
@@ -90,6 +93,9 @@ def _check(a, cfg):
         if s != int(s) or s < 1:
             raise cli.CliError(f"--estimator substeps must be an integer >= 1, got {s:g}")
         est["substeps"] = int(s)
+    a.gains = cli.gain_values(a.gain)
+    if "ramp" in a.gains:
+        raise cli.CliError("--gain ramp: give the path with --ramp S")
     return member, dict(ESTIMATOR, **est)
 
 
@@ -104,7 +110,7 @@ class Loop:
 
     def regulator(self, model):
         return paper.controller("robust", self.cfg, self.partition, model=model,
-                                ramp=self.a.ramp)
+                                ramp=self.a.ramp, **self.a.gains)
 
     def estimated(self, model, substeps=None):
         from soro_spt.control import Estimated
@@ -275,10 +281,13 @@ def _main(argv):
     cli.check_writable(json_path=a.json)
     cli.start_jax(a)
     from soro_spt.analysis import model_arm
+    from soro_spt.control import registry
 
+    registry.check_gains("robust", a.gains)
     loop = Loop(a, cfg, estimator)
     model = model_arm(cfg["pieces"], member)
-    print(f"experiment 1, robust regulator (ramp {a.ramp:g} s) on model errors {member}, "
+    print(f"experiment 1, robust regulator (ramp {a.ramp:g} s, gains {a.gains or 'default'}) "
+          f"on model errors {member}, "
           f"noise {a.noise}, delay {a.delay:g} s, {a.t1:g} s; estimator {estimator}",
           flush=True)
     if a.what == "box":
@@ -296,7 +305,7 @@ def _main(argv):
               f"{cli.fmt(worst)}, slowest settling "
               f"{cli.fmt(max((r['settling_time'] for r in settled), default=None))} s")
     config = dict(experiment=1, what=a.what, member=member, noise=list(a.noise),
-                  noise_seed=a.noise_seed, delay=a.delay, t1=a.t1, ramp=a.ramp,
+                  noise_seed=a.noise_seed, delay=a.delay, t1=a.t1, ramp=a.ramp, gains=a.gains,
                   estimator=estimator, solver=SOLVER, band=records.SETTLING_BAND,
                   floor=a.floor, floor_factor=records.SETTLING_FLOOR_FACTOR,
                   min_dwell=records.SETTLING_MIN_DWELL)

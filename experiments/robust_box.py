@@ -77,19 +77,6 @@ def _arguments():
     return ap
 
 
-def _gains(items):
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise cli.CliError(f"--gain: expected KEY=VALUE, got {item!r}")
-        try:
-            out[key] = float(value)
-        except ValueError:  # a design choice by name, e.g. feedforward_rate=slow
-            out[key] = value
-    return out
-
-
 def _controller(name, cfg, partition, gains, model):
     from experiments.robustness import controller_for
 
@@ -171,7 +158,7 @@ def _main(argv):
                                               ("exact", "density +10%", "density -10%")]
     h_fast = a.h_fast or cfg["h_fast"]
     slow_every = a.slow_every or cfg["slow_every"]
-    gains = _gains(a.gain)
+    gains = cli.gain_values(a.gain)
     cli.check_digital(a, h_fast=h_fast, t1=a.t1)
     if a.spectral_radius and a.noise is not None:
         raise cli.CliError("--spectral-radius linearises the noise-free loop: --noise does "

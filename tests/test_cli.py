@@ -108,6 +108,11 @@ BAD += DIGITAL + [
     (rates, ["--noise", "1e-4,1e-3"], "unrecognized arguments: --noise"),
     (noise_delay, ["box", "--floor=nan"], "--floor must be a finite number >= 0"),
     (noise_delay, ["--estimator", "substeps=0.5"], "--estimator substeps must be an integer"),
+    (noise_delay, ["--gain", "omega=-1"], "the robust controller's omega must be a finite number > 0"),
+    (noise_delay, ["--gain", "kp=1"], "the robust controller's gains are"),
+    (noise_delay, ["--gain", "ramp=2"], "--gain ramp: give the path with --ramp S"),
+    (noise_delay, ["--gain", "omega=4", "--gain", "omega=5"], "--gain: 'omega' given twice"),
+    (robust_box, ["--gain", "omega"], "--gain: expected KEY=VALUE, got 'omega'"),
 ]
 
 
