@@ -7,7 +7,10 @@
 - :mod:`soro_spt.reference.tendon_rod`: the continuum Cosserat rod with tendons
   (Rucker & Webster, IEEE T-RO 2011), statics by multiple shooting, for the PCS
   tendon statics' convergence (``tendon_rod_statics``, ``Tendon``, ``sample``,
-  ``strains_at``).
+  ``strains_at``);
+- :mod:`soro_spt.reference.validation`: the validation studies of the PCS core against
+  these references, Timoshenko and the elastica (``quadrature_study``, ``paper_claim``,
+  ``cantilever_table``, ``energy_drift``, ``large_deflection_table``).
 """
 
 from . import lagrangian as lagrangian
@@ -18,3 +21,4 @@ from . import tendon_rod as tendon_rod
 from .tendon_rod import Tendon as Tendon
 from .tendon_rod import TendonRodSolution as TendonRodSolution
 from .tendon_rod import tendon_rod_statics as tendon_rod_statics
+from . import validation as validation
