@@ -29,6 +29,14 @@ def test_site_builds_strictly(tmp_path):
     assert (tmp_path / "site" / "api" / "simulate" / "index.html").exists()
 
 
+def test_every_page_is_in_the_site_navigation():
+    """A page left out of mkdocs.yml's nav is built but unreachable (mkdocs only logs it)."""
+    nav = (ROOT / "mkdocs.yml").read_text()
+    for page in sorted((ROOT / "docs").rglob("*.md")):
+        rel = page.relative_to(ROOT / "docs").as_posix()
+        assert rel in nav, f"docs/{rel} is not in mkdocs.yml's nav"
+
+
 def test_reference_pages_hold_no_history():
     """History lives in docs/notebook/; the reference says what is true now."""
     for page in sorted((ROOT / "docs").glob("*.md")):
