@@ -44,12 +44,7 @@ import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 
-import jax
-
-jax.config.update("jax_enable_x64", True)
-
-from experiments import cli, records  # noqa: E402
-from soro_spt.reference import validation  # noqa: E402
+from experiments import cli, records
 
 
 def _print_quadrature(study):
@@ -72,9 +67,15 @@ def _print_claim(claim):
         print("\n2. Paper's grids: not run with --quick")
         return
     print(f"\n2. Paper's grids ({claim['num_pieces']} pieces, bend {claim['bend_rad']} rad; "
-          f"relative error vs Gauss-Legendre {validation.REFERENCE_POINTS})")
+          f"relative error vs Gauss-Legendre {_reference_points()})")
     for name in [k for k in claim if isinstance(claim[k], dict)]:
         print(f"   {name:16s} M {claim[name]['M']:.1e}   qdd {claim[name]['qdd']:.1e}")
+
+
+def _reference_points():
+    from soro_spt.reference import validation
+
+    return validation.REFERENCE_POINTS
 
 
 def _print_cantilever(cant):
@@ -136,6 +137,8 @@ def _main(argv):
     args = ap.parse_args(argv)
     cli.check_writable(json_path=args.json)
     cli.start_jax(args)
+    from soro_spt.reference import validation
+
     quick = args.quick
     cfg = configuration(quick)
     t0, c0 = time.perf_counter(), time.process_time()

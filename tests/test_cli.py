@@ -236,12 +236,14 @@ def test_help_imports_no_jax():
     code = """
 import sys
 from experiments import (compare_pd, five_axis, gradient_check, noise_delay, rates,
-                         robust_box, robustness, sweep_gains, tendon_arm, tune_gains, two_axis)
+                         robust_box, robustness, sweep_gains, tendon_arm, tune_gains, two_axis,
+                         validate_model)
 from benchmarks import bench_compile, bench_regulation
 # importing a program must not start JAX either: start_jax sets what must come first
 # (the XLA flags, host devices, equinox's error mode)
 for m in (compare_pd, five_axis, gradient_check, noise_delay, rates, robust_box, robustness,
-          sweep_gains, tendon_arm, tune_gains, two_axis, bench_regulation, bench_compile):
+          sweep_gains, tendon_arm, tune_gains, two_axis, validate_model, bench_regulation,
+          bench_compile):
     try:
         m.main(["--help"])
     except SystemExit as e:
