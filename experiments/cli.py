@@ -54,8 +54,11 @@ class _Parser(argparse.ArgumentParser):
         sys.exit(2)
 
 
-def parser(prog: str, doc: str, *, quick: str = "small configuration") -> argparse.ArgumentParser:
-    """The shared parser. ``quick`` says what ``--quick`` runs and what it costs."""
+def parser(prog: str, doc: str, *, quick: str = "small configuration",
+           fast_loops: bool = False) -> argparse.ArgumentParser:
+    """The shared parser. ``quick`` says what ``--quick`` runs and what it costs;
+    ``fast_loops``: the XLA small-loop flag on by default (``--no-fast-loops`` opts out),
+    for a program whose runs are long against its compilation."""
     ap = _Parser(prog=f"python -m {prog}", description=doc,
                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help=quick)
@@ -66,10 +69,11 @@ def parser(prog: str, doc: str, *, quick: str = "small configuration") -> argpar
     ap.add_argument("--no-cache", action="store_true",
                     help="do not use the persistent compilation cache "
                          "(default: $XDG_CACHE_HOME/soro_spt/jax, else ~/.cache/soro_spt/jax)")
-    ap.add_argument("--fast-loops", action="store_true",
+    ap.add_argument("--fast-loops", action=argparse.BooleanOptionalAction, default=fast_loops,
                     help="ask XLA:CPU to compile loops without custom calls into one kernel: "
                          "PD and open-loop runs about 3x faster, compilation up to 3x longer "
-                         "(docs/performance.md, 'Loops as one kernel')")
+                         "(docs/performance.md, 'Loops as one kernel'; default "
+                         f"{'on' if fast_loops else 'off'})")
     return ap
 
 

@@ -2,9 +2,12 @@
 
     python -m experiments.sweep_gains --quick
     python -m experiments.sweep_gains --controller spt --kp 1 100 8 --kd 0.1 10 8 --chunk-size 16
-    python -m experiments.sweep_gains --kp 1 100 32 --kd 0.1 10 32 --fast-loops  # 1024 members
+    python -m experiments.sweep_gains --kp 1 100 32 --kd 0.1 10 32  # 1024 members
     # several processes (any launcher; one line per process):
     python -m experiments.sweep_gains --quick --coordinator 127.0.0.1:12355 --num-processes 2 --process-id 0
+
+The XLA small-loop flag is on by default here (the runs are long against their
+compilation: docs/sweeps.md, "Throughput"); --no-fast-loops turns it off.
 
 Every CPU core is a host device (the members are sharded over them), unless
 XLA_FLAGS already sets a device count; on a GPU machine the GPUs are used. Each
@@ -31,7 +34,7 @@ QUICK_COST = ("SPT only, 3 x 3 grid, 8 s horizon (mostly compiling the batched c
 
 
 def _parse(argv=None):
-    ap = cli.parser("experiments.sweep_gains", __doc__, quick=QUICK_COST)
+    ap = cli.parser("experiments.sweep_gains", __doc__, quick=QUICK_COST, fast_loops=True)
     names = list(cli.CONTROLLER_NAMES)
     ap.add_argument("--controller", nargs="+", choices=names + ["both"], default=None,
                     help="controllers to sweep (both = spt pd; default both, --quick spt)")
@@ -209,7 +212,7 @@ def _main(argv):
           f"{jax.process_count()}, wall time {cli.fmt(wall)} s")
     records.write_json(a.json, experiment="sweep_gains",
                        command=records.command_line("experiments.sweep_gains", argv),
-                       config=dict(settings, controllers=a.controllers, kp_axis=kp, kd_axis=kd,
+                       config=dict(settings, controllers=a.controllers, fast_loops=a.fast_loops, kp_axis=kp, kd_axis=kd,
                                    chunk_size=a.chunk_size),
                        rows=rows, devices=[str(d) for d in jax.devices()],
                        processes=jax.process_count(), wall_time=wall, timings=timings,

@@ -334,3 +334,12 @@ def test_the_programs_name_the_registered_controllers():
     from soro_spt.control import registry
 
     assert list(cli.CONTROLLER_NAMES) == registry.names()
+
+
+def test_the_sweep_turns_the_fast_loops_on_by_default_and_others_do_not():
+    from experiments import cli, sweep_gains
+
+    assert sweep_gains._parse([]).fast_loops is True
+    assert sweep_gains._parse(["--no-fast-loops"]).fast_loops is False
+    assert cli.parser("x", "").parse_args([]).fast_loops is False
+    assert cli.parser("x", "").parse_args(["--fast-loops"]).fast_loops is True
