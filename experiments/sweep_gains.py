@@ -212,7 +212,8 @@ def _main(argv):
           f"{jax.process_count()}, wall time {cli.fmt(wall)} s")
     records.write_json(a.json, experiment="sweep_gains",
                        command=records.command_line("experiments.sweep_gains", argv),
-                       config=dict(settings, controllers=a.controllers, fast_loops=a.fast_loops, kp_axis=kp, kd_axis=kd,
+                       config=dict(settings, controllers=a.controllers, fast_loops=a.fast_loops,
+                                   kp_axis=kp, kd_axis=kd,
                                    chunk_size=a.chunk_size),
                        rows=rows, devices=[str(d) for d in jax.devices()],
                        processes=jax.process_count(), wall_time=wall, timings=timings,
