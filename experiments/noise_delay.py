@@ -1,5 +1,5 @@
-"""Noise and delay together on experiment 1: why the robust regulator diverges, and the
-estimator that survives both.
+"""Noise and delay together on experiment 1 (or 2): why the robust regulator diverges,
+and the estimator that survives both.
 
     python -m experiments.noise_delay table     # the issue's table, and the estimated law
     python -m experiments.noise_delay growth    # out-of-plane perturbations through the transient
@@ -8,7 +8,8 @@ estimator that survives both.
     python -m experiments.noise_delay box       # the estimated law on the model box
 
 Experiment 1 (6 pieces, 4 fast / 2 slow, torques held at h_f = 0.01 s, h_s = 0.1 s, from
-the straight rod, 20 s), the robust regulator (soro_spt.control.registry) shaped on a
+the straight rod, 20 s; ``--experiment 2``: 10 pieces, 6 fast / 4 slow, the five-axis set
+point and its 8 s path), the robust regulator (soro_spt.control.registry) shaped on a
 model with errors (``--member``, default E +7 %, viscosity -10 %, density -5.5 %, tip
 load +8 %), measurement noise ``--noise Q_STD,QD_STD`` (default 1e-4,1e-3, seed
 ``--noise-seed``) and delay ``--delay`` (default 0.01 s, one fast period).
@@ -29,7 +30,7 @@ load +8 %), measurement noise ``--noise Q_STD,QD_STD`` (default 1e-4,1e-3, seed
   predicted floor on the exact model, used by the settling rule of every member.
 
 ``--ramp S``: the regulator approaches the set point over an S-second path
-(ScheduledStrainRegulator; default 0, none). ``--estimator KEY=VALUE``:
+(ScheduledStrainRegulator; default the experiment's: none for 1, 8 s for 2; 0: none). ``--estimator KEY=VALUE``:
 Estimated.design's ``acceleration_std``, ``disturbance_std``, ``substeps``. Settling
 is the experiments' rule (2 % of the initial error, held >= 2 s to the end), its band
 widened to 3 F with ``--floor F`` (the noise floor, strain) where that is larger.
@@ -62,8 +63,11 @@ def _arguments():
     cli.add_digital(ap, noise_default=(1e-4, 1e-3), delay_default=0.01, u_max=False)
     ap.add_argument("--t1", type=cli.positive, default=20.0, metavar="S",
                     help="horizon, s (default %(default)s)")
-    ap.add_argument("--ramp", type=cli.finite, default=0.0, metavar="S",
-                    help="the regulator's path to the set point, s (default 0: none)")
+    ap.add_argument("--experiment", type=int, choices=(1, 2), default=1,
+                    help="the paper's experiment (default %(default)s)")
+    ap.add_argument("--ramp", type=cli.finite, default=None, metavar="S",
+                    help="the regulator's path to the set point, s (default the "
+                         "experiment's: 0 for 1, 8 for 2)")
     ap.add_argument("--gain", action="append", default=[], metavar="KEY=VALUE",
                     help="a gain of the robust regulator (soro_spt.control.registry: omega, "
                          "zeta, gravity_margin, ki, ...), repeatable")
@@ -81,6 +85,11 @@ def _arguments():
 def _check(a, cfg):
     h = cfg["h_fast"]
     cli.check_digital(a, h_fast=h, t1=a.t1)
+    if a.what == "growth" and a.experiment != 1:
+        raise cli.CliError("growth measures the out-of-plane strains of experiment 1's planar "
+                           "run; experiment 2's set point is not planar")
+    if a.ramp is None:
+        a.ramp = float(cfg.get("robust_gains", {}).get("ramp", 0.0))
     if a.ramp < 0:
         raise cli.CliError(f"--ramp must be >= 0 s, got {a.ramp:g}")
     cli.check_schedule(a.t1, h, cfg["slow_every"])
@@ -274,7 +283,7 @@ def main(argv=None):
 
 def _main(argv):
     a = _arguments().parse_args(argv)
-    cfg = dict(paper.EXPERIMENT_1)
+    cfg = dict(paper.EXPERIMENT_1 if a.experiment == 1 else paper.EXPERIMENT_2)
     if a.quick:
         a.t1 = 2.0
     member, estimator = _check(a, cfg)
@@ -286,7 +295,7 @@ def _main(argv):
     registry.check_gains("robust", a.gains)
     loop = Loop(a, cfg, estimator)
     model = model_arm(cfg["pieces"], member)
-    print(f"experiment 1, robust regulator (ramp {a.ramp:g} s, gains {a.gains or 'default'}) "
+    print(f"experiment {a.experiment}, robust regulator (ramp {a.ramp:g} s, gains {a.gains or 'default'}) "
           f"on model errors {member}, "
           f"noise {a.noise}, delay {a.delay:g} s, {a.t1:g} s; estimator {estimator}",
           flush=True)
@@ -304,7 +313,7 @@ def _main(argv):
         print(f"status 0: {len(ok)}/{len(rows)}, settled: {len(settled)}, worst final error "
               f"{cli.fmt(worst)}, slowest settling "
               f"{cli.fmt(max((r['settling_time'] for r in settled), default=None))} s")
-    config = dict(experiment=1, what=a.what, member=member, noise=list(a.noise),
+    config = dict(experiment=a.experiment, what=a.what, member=member, noise=list(a.noise),
                   noise_seed=a.noise_seed, delay=a.delay, t1=a.t1, ramp=a.ramp, gains=a.gains,
                   estimator=estimator, solver=SOLVER, band=records.SETTLING_BAND,
                   floor=a.floor, floor_factor=records.SETTLING_FLOOR_FACTOR,

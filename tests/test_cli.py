@@ -111,6 +111,9 @@ BAD += DIGITAL + [
     (noise_delay, ["--gain", "omega=-1"], "the robust controller's omega must be a finite number > 0"),
     (noise_delay, ["--gain", "kp=1"], "the robust controller's gains are"),
     (noise_delay, ["--gain", "ramp=2"], "--gain ramp: give the path with --ramp S"),
+    (noise_delay, ["growth", "--experiment", "2"], "experiment 2's set point is not planar"),
+    (noise_delay, ["--experiment", "3"], "argument --experiment: invalid choice: 3"),
+    (noise_delay, ["--experiment", "2", "--ramp", "-1"], "--ramp must be >= 0 s, got -1"),
     (noise_delay, ["--gain", "omega=4", "--gain", "omega=5"], "--gain: 'omega' given twice"),
     (robust_box, ["--gain", "omega"], "--gain: expected KEY=VALUE, got 'omega'"),
 ]
