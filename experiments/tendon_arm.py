@@ -113,73 +113,21 @@ def _plant(kind, n):
 
 
 def _targets(arm, act, args):
-    """``(names, q targets (k, 6N), tip targets found)``."""
-    import numpy as np
+    """``(names, q targets (k, 6N))``; the tip targets inverse statics missed, printed."""
+    from soro_spt.analysis import actuated_targets
 
-    from soro_spt.actuation import typical_efforts
-    from soro_spt.analysis import actuated as A
-
-    scale = 1.1 * np.asarray(typical_efforts(arm, act))
-    names, qs = [], []
-    if args.efforts is not None or args.tip is not None:
-        if args.efforts is not None:
-            a = act.check_efforts(np.asarray(args.efforts), "--target-efforts")
-            qs.append(A.reachable_targets(arm, act, np.asarray(a)[None])[0])
-            names.append("efforts")
-        if args.tip is not None:
-            import soro_spt
-
-            found = soro_spt.efforts_for_tip(arm, act, np.asarray(args.tip))
-            if found.tip_error > 1e-6:
-                raise cli.CliError(f"--target-tip {args.tip} is out of reach of the admissible "
-                                   f"efforts: the closest tip found is {found.tip_error:.3g} m "
-                                   f"away")
-            qs.append(np.asarray(found.q))
-            names.append("tip")
-        return names, np.stack(qs)
-    if args.targets:
-        E = A.random_efforts(act, args.targets, seed=args.seed, scale=scale)
-        qs.extend(A.reachable_targets(arm, act, E))
-        names += [f"efforts {k}" for k in range(args.targets)]
-    if args.tip_targets:
-        with cli.compiling(f"inverse statics for {args.tip_targets} tip targets"):
-            _, found = A.tip_targets(arm, act, args.tip_targets, seed=args.seed + 1, scale=scale)
-        for k, f in enumerate(found):
-            if f.tip_error > 1e-6:
-                print(f"  tip target {k}: inverse statics missed it by {f.tip_error:.3g} m; "
-                      f"skipped")
-                continue
-            qs.append(np.asarray(f.q))
-            names.append(f"tip {k}")
-    return names, np.stack(qs)
-
-
-def _controllers(arm, act, n, names):
-    import soro_spt
-    from soro_spt.analysis.actuated import actuator_controllers
-
-    from soro_spt.control import registry
-
-    config = dict(PAPER_CONFIG.get(n, paper.EXPERIMENT_1), pieces=n)
-    config["fast"] = min(config["fast"], n - 1)
-    partition = soro_spt.Partition.proximal(n, config["fast"])
-    out = dict(actuator_controllers(arm, act), lqr=None)
-    full = {}
-    for name in names:
-        if name in ("spt", "pd"):
-            full[name] = soro_spt.Allocated(paper.controller(name, config, partition))
-        elif name == "robust":
-            def robust(q_t, model=arm):
-                return soro_spt.Allocated(registry.make(
-                    "robust", partition, set_point=soro_spt.SetPoint(q_t), model=model))
-            full[name] = robust
-    out.update(full)
-    return {name: out[name] for name in names}
+    names, targets, skipped = actuated_targets(
+        arm, act, efforts=args.efforts, tip=args.tip, count=args.targets,
+        tip_count=args.tip_targets, seed=args.seed, progress=cli.compiling,
+        labels=dict(efforts="--target-efforts", tip="--target-tip", count="--targets",
+                    tip_count="--tip-targets"))
+    for k, miss in skipped:
+        print(f"  tip target {k}: inverse statics missed it by {miss:.3g} m; skipped")
+    return names, targets
 
 
 def _members(args):
-    from soro_spt.analysis import box_members
-    from soro_spt.analysis.actuated import ACTUATED_BOX
+    from soro_spt.analysis import ACTUATED_BOX, box_members
 
     if args.box:
         return box_members(ACTUATED_BOX)
@@ -201,22 +149,18 @@ def run(args):
     for n in args.pieces:
         arm, act = _plant(args.actuators, n)
         names, targets = _targets(arm, act, args)
-        controllers = _controllers(arm, act, n, args.controller)
+        config = PAPER_CONFIG.get(n, paper.EXPERIMENT_1)  # the full-force laws' gains
+        partition = soro_spt.Partition.proximal(n, min(config["fast"], n - 1))
         q0 = soro_spt.equilibrium(arm)
         print(f"\n{n} pieces, {act.size} {args.actuators}, {len(names)} targets, "
               f"{args.t1:g} s, efforts held at {args.h_fast:g} s")
         for member, errors in _members(args):
             model, model_act = A.actuated_model(n, act, errors) if errors else (None, None)
+            controllers = A.actuated_controllers(
+                arm, act, args.controller, targets, partition=partition, h_fast=args.h_fast,
+                rho=args.rho, defaults=dict(kp=config["kp"], kd=config["kd"]), model=model,
+                model_actuation=model_act)
             for cname, ctrl in controllers.items():
-                if cname == "lqr":
-                    ctrl = [soro_spt.ActuatorLQR.design(model or arm, model_act or act, q_t,
-                                                        args.h_fast, rho=args.rho)
-                            for q_t in targets]
-                elif callable(ctrl) and not isinstance(ctrl, soro_spt.Controller) and errors:
-                    design = model
-
-                    def ctrl(q_t, make=ctrl, design=design):  # noqa: F811 - designed on the model
-                        return make(q_t, model=design)
                 t = time.perf_counter()
                 with cli.compiling(f"{cname} on {member}"):
                     out, qs, us = A.actuated_batch(
@@ -241,7 +185,12 @@ def run(args):
                 if not args.no_figures and member == _members(args)[0][0]:
                     figures += _figures(args, arm, act, n, cname, names, targets, qs, us)
         if not args.no_figures:
-            figures.append(_workspace(args, arm, act, n, targets))
+            from soro_spt import plotting
+
+            tips, rest, target_tips = A.workspace_tips(arm, act, targets, seed=args.seed + 7)
+            figures.append(plotting.reachable_workspace(
+                arm, tips, rest, target_tips, f"{args.out}/{n}_workspace.png",
+                title=f"{n} pieces, {act.size} {args.actuators}"))
     if not args.no_figures and args.box:
         from soro_spt import plotting
 
@@ -274,36 +223,13 @@ def _figures(args, arm, act, n, cname, names, targets, qs, us):
     from soro_spt import plotting
 
     ts = args.h_fast * np.arange(qs.shape[1])
-    sol = soro_spt.Solution(ts=ts, q=qs[0], qd=np.zeros_like(qs[0]), u=us[0], records={},
-                            num_steps=np.zeros(us.shape[1], int), num_slow_steps=None,
-                            status=0, failure_time=np.nan, failure_q=qs[0][0],
-                            failure_qd=qs[0][0], held=None)
-    out = [plotting.backbone_snapshots(arm, sol, f"{args.out}/{n}_{cname}_snapshots.png",
-                                       times=(0.0, 1.0, 2.0, 5.0, 10.0),
-                                       reference=soro_spt.SetPoint(targets[0]),
-                                       title=f"{cname}: to {names[0]}")]
-    out.append(plotting.effort_histories(ts, us[0], act.names, act.lower, act.upper,
-                                         f"{args.out}/{n}_{cname}_efforts.png",
-                                         title=f"{cname}: efforts to {names[0]}"))
-    return out
-
-
-def _workspace(args, arm, act, n, targets):
-    import jax
-    import numpy as np
-
-    import soro_spt
-    from soro_spt import plotting
-    from soro_spt.actuation import typical_efforts
-    from soro_spt.analysis import actuated as A
-
-    E = A.random_efforts(act, 200, seed=args.seed + 7, scale=1.1 * np.asarray(typical_efforts(arm, act)))
-    qs = A.reachable_targets(arm, act, E)
-    tip = jax.jit(jax.vmap(lambda q: soro_spt.tip_pose(arm, q)[:3, 3]))
-    rest = np.asarray(soro_spt.backbone(arm, soro_spt.equilibrium(arm)))
-    return plotting.reachable_workspace(arm, np.asarray(tip(qs)), rest, np.asarray(tip(targets)),
-                                        f"{args.out}/{n}_workspace.png",
-                                        title=f"{n} pieces, {act.size} {args.actuators}")
+    return [plotting.run_snapshots(arm, ts, qs[0], f"{args.out}/{n}_{cname}_snapshots.png",
+                                   times=(0.0, 1.0, 2.0, 5.0, 10.0),
+                                   reference=soro_spt.SetPoint(targets[0]),
+                                   title=f"{cname}: to {names[0]}"),
+            plotting.effort_histories(ts, us[0], act.names, act.lower, act.upper,
+                                      f"{args.out}/{n}_{cname}_efforts.png",
+                                      title=f"{cname}: efforts to {names[0]}")]
 
 
 def _main(argv):

@@ -10,14 +10,18 @@ Above :mod:`soro_spt.simulate` and :mod:`soro_spt.measures`, below the programs
 from .actuated import (
     ACTUATED_BOX,
     ACTUATED_PARAMETERS,
+    TIP_REACHED,
     actuated_batch,
+    actuated_controllers,
     actuated_metrics,
     actuated_model,
+    actuated_targets,
     actuator_controllers,
     random_efforts,
     reachable_targets,
     scaled_offsets,
     tip_targets,
+    workspace_tips,
 )
 from .gradients import GradientCheck, GradientMismatch, check_gradient
 from .linearise import PeriodMap, period_map, spectral_radius
@@ -56,14 +60,18 @@ from .runs import join, restarted, simulate_until
 __all__ = [
     "ACTUATED_BOX",
     "ACTUATED_PARAMETERS",
+    "TIP_REACHED",
     "actuated_batch",
+    "actuated_controllers",
     "actuated_metrics",
     "actuated_model",
+    "actuated_targets",
     "actuator_controllers",
     "random_efforts",
     "reachable_targets",
     "scaled_offsets",
     "tip_targets",
+    "workspace_tips",
     "check_gradient",
     "GradientCheck",
     "GradientMismatch",

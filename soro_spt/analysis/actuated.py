@@ -4,12 +4,16 @@ the controllers that drive them, one batch of runs and its numbers, the model bo
 What ``experiments/tendon_arm.py`` computes: targets are equilibria of seeded random
 admissible efforts (:func:`reachable_targets`) and tips of other such equilibria
 reached back through :func:`~soro_spt.actuation.efforts_for_tip`
-(:func:`tip_targets`); :func:`actuated_batch` runs one controller to every target at
-once (``vmap``; one compiled program per controller and arm) and returns, per target,
-the numbers of :func:`actuated_metrics`.
+(:func:`tip_targets`), or given efforts or a given tip (:func:`actuated_targets`);
+:func:`actuated_controllers` designs the laws on the controller's model;
+:func:`actuated_batch` runs one controller to every target at once (``vmap``; one
+compiled program per controller and arm) and returns, per target, the numbers of
+:func:`actuated_metrics`; :func:`workspace_tips`: the tips the efforts reach.
 """
 
 from __future__ import annotations
+
+import contextlib
 
 import equinox as eqx
 import jax
@@ -17,22 +21,26 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import measures
-from ..actuation import Actuation, efforts_for_tip
-from ..control import ActuatorPID, Allocated, Controller, EnergyShaping, SetPoint
-from ..kinematics import tip_pose
+from ..actuation import Actuation, efforts_for_tip, typical_efforts
+from ..control import (ActuatorLQR, ActuatorPID, Allocated, Controller, EnergyShaping,
+                       SetPoint, registry)
+from ..kinematics import backbone, tip_pose
 from ..statics import equilibrium
 from ..simulate import simulate
 from .metrics import SETTLING_BAND, SETTLING_MIN_DWELL, settling_time
 from .model_error import ERROR_PARAMETERS, model_arm
 
-__all__ = ["ACTUATED_BOX", "ACTUATED_PARAMETERS", "scaled_offsets", "random_efforts",
-           "reachable_targets", "tip_targets", "actuated_metrics", "actuated_batch",
-           "actuated_model", "actuator_controllers"]
+__all__ = ["ACTUATED_BOX", "ACTUATED_PARAMETERS", "TIP_REACHED", "scaled_offsets",
+           "random_efforts", "reachable_targets", "tip_targets", "actuated_targets",
+           "workspace_tips", "actuated_metrics", "actuated_batch", "actuated_model",
+           "actuator_controllers", "actuated_controllers"]
 
 #: The model-error box of the actuated experiments (half-widths, relative): the arm's
 #: parameters as :data:`~soro_spt.analysis.ERROR_PARAMETERS`, and the actuators' offsets.
 ACTUATED_BOX = dict(young=0.2, viscosity=0.2, density=0.1, tip_force=0.1, offset_scale=0.1)
 ACTUATED_PARAMETERS = ERROR_PARAMETERS + ("offset_scale",)
+#: A tip counts as reached by inverse statics when its equilibrium's tip is this close (m).
+TIP_REACHED = 1e-6
 
 
 def scaled_offsets(actuation: Actuation, scale) -> Actuation:
@@ -88,6 +96,75 @@ def tip_targets(arm, actuation: Actuation, count: int, *, seed: int, scale, tol=
             for q in reachable_targets(arm, actuation, random_efforts(actuation, count,
                                                                       seed=seed, scale=scale))]
     return tips, [efforts_for_tip(arm, actuation, p, tol=tol) for p in tips]
+
+
+def _effort_scale(arm, actuation) -> np.ndarray:
+    """The span of the random efforts: 1.1 times the typical efforts."""
+    return 1.1 * np.asarray(typical_efforts(arm, actuation))
+
+
+def actuated_targets(arm, actuation: Actuation, *, efforts=None, tip=None, count: int = 0,
+                     tip_count: int = 0, seed: int = 0, labels=None, progress=None):
+    """The targets of an actuated experiment: ``(names, q (k, 6N), skipped)``.
+
+    Given ``efforts`` (m,) or a ``tip`` (3,) (m, base frame; reached back by
+    :func:`~soro_spt.actuation.efforts_for_tip`), or both: those targets only, named
+    ``"efforts"`` and ``"tip"``; a tip missed by more than :data:`TIP_REACHED` is a
+    ``ValueError`` naming the argument and the miss. Otherwise ``count`` equilibria of
+    seeded random admissible efforts (``"efforts k"``; :func:`random_efforts`, spread
+    1.1 typical efforts) and ``tip_count`` tips of others (``"tip k"``;
+    :func:`tip_targets`, seed ``seed + 1``); the tips inverse statics misses are left
+    out, ``skipped``: their ``(k, miss)``. ``labels``: how errors name the arguments
+    (e.g. a program's options; default their names); ``progress``: a context manager
+    factory, ``progress(what)`` around the tip targets' inverse statics.
+    """
+    labels = {**{k: k for k in ("efforts", "tip", "count", "tip_count")}, **(labels or {})}
+    names, qs, skipped = [], [], []
+    if efforts is not None:
+        a = actuation.check_efforts(np.asarray(efforts), labels["efforts"])
+        qs.append(reachable_targets(arm, actuation, np.asarray(a)[None])[0])
+        names.append("efforts")
+    if tip is not None:
+        found = efforts_for_tip(arm, actuation, np.asarray(tip))
+        if found.tip_error > TIP_REACHED:
+            raise ValueError(f"{labels['tip']} {[float(v) for v in tip]} is out of reach of the "
+                             f"admissible efforts: the closest tip found is "
+                             f"{found.tip_error:.3g} m away")
+        qs.append(np.asarray(found.q))
+        names.append("tip")
+    if efforts is None and tip is None:
+        scale = _effort_scale(arm, actuation)
+        if count:
+            qs.extend(reachable_targets(arm, actuation, random_efforts(
+                actuation, count, seed=seed, scale=scale)))
+            names += [f"efforts {k}" for k in range(count)]
+        if tip_count:
+            with (progress or (lambda what: contextlib.nullcontext()))(
+                    f"inverse statics for {tip_count} tip targets"):
+                _, found = tip_targets(arm, actuation, tip_count, seed=seed + 1, scale=scale)
+            for k, f in enumerate(found):
+                if f.tip_error > TIP_REACHED:
+                    skipped.append((k, float(f.tip_error)))
+                    continue
+                qs.append(np.asarray(f.q))
+                names.append(f"tip {k}")
+    if not qs:
+        raise ValueError(f"no targets: give {labels['efforts']} or {labels['tip']}, or "
+                         f"{labels['count']} or {labels['tip_count']} >= 1 (tip targets "
+                         f"that inverse statics misses are skipped)")
+    return names, np.stack(qs), skipped
+
+
+def workspace_tips(arm, actuation: Actuation, targets, *, count: int = 200, seed: int = 0):
+    """What the efforts reach: ``(tips (count, 3), rest (points, 3), target_tips (k, 3))``,
+    the tips of the equilibria of ``count`` seeded random admissible efforts (as
+    :func:`actuated_targets`'), the unactuated arm's backbone and the tips of ``targets``
+    (``(k, 6N)``), base frame."""
+    qs = reachable_targets(arm, actuation, random_efforts(
+        actuation, count, seed=seed, scale=_effort_scale(arm, actuation)))
+    tip = jax.jit(jax.vmap(lambda q: tip_pose(arm, q)[:3, 3]))
+    rest = np.asarray(backbone(arm, equilibrium(arm)))
+    return np.asarray(tip(qs)), rest, np.asarray(tip(targets))
 
 
 def actuated_metrics(sol, arm, actuation, target_q, band: float = SETTLING_BAND,
@@ -176,4 +253,38 @@ def actuator_controllers(arm, actuation, *, full_force=None) -> dict:
                energy=EnergyShaping(kp=kp, kd=0.1 * kp))
     for name, ctrl in (full_force or {}).items():
         out[name] = Allocated(ctrl)
+    return out
+
+
+def actuated_controllers(arm, actuation, names, targets, *, partition=None, h_fast: float,
+                         rho: float = 0.01, defaults=None, model=None,
+                         model_actuation=None) -> dict:
+    """``name -> controller`` as :func:`actuated_batch` takes it, designed on the
+    controller's model ``(model, model_actuation)`` (``None``: the plant's):
+
+    - ``lqr``: one :meth:`~soro_spt.control.ActuatorLQR.design` per row of ``targets``
+      (efforts held ``h_fast`` s, ``rho`` their weight);
+    - ``pid``, ``energy``: :func:`actuator_controllers`' laws;
+    - a name of :mod:`~soro_spt.control.registry` (``defaults``: its gains, as
+      :func:`~soro_spt.control.registry.make`'s), on ``partition``, allocated
+      (:class:`~soro_spt.control.Allocated`); a law that designs on a model (the robust
+      regulator): a function of the target, the law designed there on ``model``.
+    """
+    design_arm = arm if model is None else model
+    out = {}
+    for name in names:
+        if name == "lqr":
+            out[name] = [ActuatorLQR.design(design_arm, model_actuation or actuation, q_t,
+                                            h_fast, rho=rho) for q_t in targets]
+        elif name in ("pid", "energy"):
+            out[name] = actuator_controllers(arm, actuation)[name]
+        elif registry.entry(name) and partition is None:  # (entry: ValueError if unknown)
+            raise ValueError(f"actuated_controllers: the {name} controller needs partition=")
+        elif registry.entry(name).designs_on_model:
+            def make(q_t, name=name):
+                return Allocated(registry.make(name, partition, set_point=SetPoint(q_t),
+                                               model=design_arm, defaults=defaults))
+            out[name] = make
+        else:
+            out[name] = Allocated(registry.make(name, partition, defaults=defaults))
     return out

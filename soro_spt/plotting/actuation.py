@@ -1,11 +1,12 @@
 """Figures of arms driven by a few actuators: the reachable workspace, the efforts over
-time, and the model box's outcome per controller."""
+time, the backbone of a batch's run, and the model box's outcome per controller."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from .common import figure, pyplot, save_figure
+from .shapes import backbone_snapshots
 
 
 def reachable_workspace(arm, tips, rest_backbone, target_tips, path, *, title=""):
@@ -43,6 +44,20 @@ def effort_histories(ts, efforts, names, lower, upper, path, *, title=""):
     ax.legend(fontsize=7, ncol=4)
     ax.set_title(title or "Efforts written (held between samples)")
     return save_figure(fig, path)
+
+
+def run_snapshots(arm, ts, q, path, *, times=(0.0, 0.5, 1.0, 2.0, 5.0), reference=None,
+                  title=""):
+    """:func:`~soro_spt.plotting.backbone_snapshots` of the samples of one run that did
+    not fail, its times ``ts`` ``(n + 1,)`` and strains ``q`` ``(n + 1, 6N)`` (a run of
+    :func:`~soro_spt.analysis.actuated_batch`, which returns no Solution)."""
+    from ..simulate import Solution
+
+    ts, q = np.asarray(ts), np.asarray(q)
+    sol = Solution(ts=ts, q=q, qd=np.zeros_like(q), u=np.zeros((len(ts) - 1, q.shape[1])),
+                   records={}, num_steps=np.zeros(len(ts) - 1, int), num_slow_steps=None,
+                   status=0, failure_time=np.nan, failure_q=q[0], failure_qd=q[0], held=None)
+    return backbone_snapshots(arm, sol, path, times=times, reference=reference, title=title)
 
 
 def box_outcomes(rows, path, *, limit=0.01, title=""):
