@@ -50,7 +50,7 @@ import sys
 import time
 
 from benchmarks.bench_dynamics import DT, rk4_rollout
-from experiments import cli
+from experiments import cli, runtime
 
 PIECES = (6, 10)
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -385,7 +385,7 @@ def _main(argv=None):
         return soromox_worker()
     cli.check_writable(json_path=a.json)
     python = soromox_python(a)
-    jax = cli.start_jax(a)
+    jax = runtime.start_jax(a)
     import jaxlib
 
     from experiments import records

@@ -23,7 +23,7 @@ import statistics
 import subprocess
 import sys
 
-from experiments import cli
+from experiments import cli, runtime
 
 CASES = ("spt", "pd", "robust")
 EVENTS = {"trace": "/jax/core/compile/jaxpr_trace_duration",
@@ -101,7 +101,7 @@ def _main(argv=None):
 def _child(a):
     import time
 
-    jax = cli.start_jax(a)
+    jax = runtime.start_jax(a)
     import jax.monitoring as monitoring
 
     totals = {k: 0.0 for k in EVENTS}

@@ -26,7 +26,7 @@ import statistics
 import sys
 import time
 
-from experiments import cli
+from experiments import cli, runtime
 
 GAINS = {"spt": ("kp", "kd", "tau"), "pd": ("kp", "kd")}
 
@@ -65,7 +65,7 @@ def _main(argv=None):
 
         jax.config.update("jax_enable_x64", True)
     else:
-        jax = cli.start_jax(a)
+        jax = runtime.start_jax(a)
     import equinox as eqx
     import jax.numpy as jnp
 
@@ -94,7 +94,7 @@ def _main(argv=None):
     programs, compile_times = {}, {}
     for name, fn in (("forward", forward), ("gradient", gradient)):
         label = name if name == "forward" else f"gradient, {a.mode} mode"
-        with cli.compiling(f"{label} ({a.controller}, {a.pieces} pieces, {a.t1:g} s)"):
+        with runtime.compiling(f"{label} ({a.controller}, {a.pieces} pieces, {a.t1:g} s)"):
             t0 = time.perf_counter()
             programs[name] = eqx.filter_jit(fn).lower(theta, arm, ref).compile()
             compile_times[name] = time.perf_counter() - t0

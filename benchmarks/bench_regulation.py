@@ -20,7 +20,7 @@ from __future__ import annotations
 import os
 import time
 
-from experiments import cli, paper, records
+from experiments import cli, paper, records, runtime
 
 QUICK_COST = ("the 6-piece row only, with experiments.compare_pd's --quick settings (SPT over "
               "10 s, PD over 2 s then extrapolated): a few minutes the first time on a busy "
@@ -42,7 +42,7 @@ def _main(argv):
                     help="compiled runs per row, the median is kept (default %(default)s)")
     a = ap.parse_args(argv)
     cli.check_writable(json_path=a.json)
-    jax = cli.start_jax(a)
+    jax = runtime.start_jax(a)
     from experiments import compare_pd
 
     configs = paper.TABLE_1[:1] if a.quick else paper.TABLE_1

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import time
 
-from experiments import cli, records
+from experiments import cli, records, runtime
 
 LOOSE, TIGHT = dict(rtol=1e-6, atol=1e-8), dict(rtol=1e-10, atol=1e-12)
 
@@ -53,7 +53,7 @@ def _parse(argv):
 def _main(argv=None):
     a = _parse(argv)
     cli.check_writable(json_path=a.json)
-    jax = cli.start_jax(a)
+    jax = runtime.start_jax(a)
     import diffrax
     import equinox as eqx
     import numpy as np

@@ -131,9 +131,9 @@ def main(argv=None):
     a = _parse(argv)
     if a.devices is not None and "jax" in sys.modules:
         raise SystemExit("--devices must be set before JAX starts (run as a fresh process)")
-    from experiments import cli
+    from experiments import runtime
 
-    cli.start_jax(a, host_devices=a.devices, fast_loops=a.fast_loops)
+    runtime.start_jax(a, host_devices=a.devices, fast_loops=a.fast_loops)
     if a._throughput is not None:  # child process for the device-scaling runs
         fn, batch = _setup(a)
         mps, dt, ndev, res = _throughput(fn, batch(a._throughput))

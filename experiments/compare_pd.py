@@ -36,7 +36,7 @@ from __future__ import annotations
 import os
 import time
 
-from experiments import cli, fair_table, paper, records, table1
+from experiments import cli, fair_table, paper, records, runtime, table1
 from experiments.fair_table import FAIR_MAX_STEPS  # noqa: F401 (docs/table1.md names it here)
 from experiments.table1 import CAP, CONFIGS, KD, KP, PAPER, PAPER_PRINTED, SOLVERS, STRAIN, TOLERANCES
 
@@ -80,7 +80,7 @@ def run_pd(pieces, cfg=PD, full=False, repeat=1, solver="dopri5", fast=None):
     ctrl = paper.controller("pd", config, partition)
     settings = dict(t1=cfg["t1"], h_fast=cfg["dt"], slow_every=1, solver=table1.solver(solver),
                     max_steps=100_000, **TOLERANCES)
-    with cli.compiling(f"PD loop linearised at the target ({pieces} pieces)"):
+    with runtime.compiling(f"PD loop linearised at the target ({pieces} pieces)"):
         modes = continuous_modes(arm, ctrl, ref)
     threshold = table1.band(arm, ref)
     mode = modes.slowest
@@ -192,7 +192,7 @@ def _main(argv=None):
     if not a.no_figures:
         folders.append(a.out)
     cli.check_writable(json_path=a.json, folders=folders)
-    jax = cli.start_jax(a)
+    jax = runtime.start_jax(a)
 
     rows_cfg = [c for c in CONFIGS if c[0] in (a.pieces or DEFAULT_PIECES)]
     command = records.command_line("experiments.compare_pd", argv)

@@ -18,7 +18,7 @@ trust".
 
 from __future__ import annotations
 
-from experiments import cli, records
+from experiments import cli, records, runtime
 
 ROWS = [(1.0, 0.05, "dopri5"), (3.0, 0.01, "dopri5"), (3.0, 0.05, "dopri5"),
         (3.0, 0.05, "stiff")]
@@ -40,7 +40,7 @@ def _parse(argv=None):
 def _run(argv=None):
     a = _parse(argv)
     cli.check_writable(json_path=a.json)
-    cli.start_jax(a)
+    runtime.start_jax(a)
     import jax.numpy as jnp
 
     import soro_spt
@@ -64,7 +64,7 @@ def _run(argv=None):
     rows = []
     for t1, h, solver in (ROWS[2:3] if a.quick else ROWS):
         label = f"{t1:g} s, {solver}, h_fast {h:g}"
-        with cli.compiling(label):
+        with runtime.compiling(label):
             res = check_gradient({m: (lambda th, m=m: loop(t1, h, solver, m)(th)[1])
                                   for m in ("forward", "reverse")}, theta, step=a.step)
             steps = {m: float(jnp.mean(loop(t1, h, solver, m)(theta)[0].num_steps))

@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import time
 
-from experiments import cli, paper, records
+from experiments import cli, digital, paper, records, runtime
 
 NAME = "noise_delay"
 WHAT = ("table", "growth", "floor", "box")
@@ -60,7 +60,7 @@ def _arguments():
     ap = cli.parser(f"experiments.{NAME}", __doc__, quick=QUICK_COST)
     ap.add_argument("what", choices=WHAT, nargs="?", default="table",
                     help="what to measure (default %(default)s)")
-    cli.add_digital(ap, noise_default=(1e-4, 1e-3), delay_default=0.01, u_max=False)
+    digital.add_digital(ap, noise_default=(1e-4, 1e-3), delay_default=0.01, u_max=False)
     ap.add_argument("--t1", type=cli.positive, default=20.0, metavar="S",
                     help="horizon, s (default %(default)s)")
     ap.add_argument("--experiment", type=int, choices=(1, 2), default=1,
@@ -84,7 +84,7 @@ def _arguments():
 
 def _check(a, cfg):
     h = cfg["h_fast"]
-    cli.check_digital(a, h_fast=h, t1=a.t1)
+    digital.check_digital(a, h_fast=h, t1=a.t1)
     if a.what == "growth" and a.experiment != 1:
         raise cli.CliError("growth measures the out-of-plane strains of experiment 1's planar "
                            "run; experiment 2's set point is not planar")
@@ -142,7 +142,7 @@ class Loop:
                            hold="torque", model=model)
 
     def noise(self, scale=1.0):
-        return cli.measurement_noise(self.a, scale)
+        return digital.measurement_noise(self.a, scale)
 
     def simulate(self, controller, model, **kw):
         import soro_spt
@@ -288,7 +288,7 @@ def _main(argv):
         a.t1 = 2.0
     member, estimator = _check(a, cfg)
     cli.check_writable(json_path=a.json)
-    cli.start_jax(a)
+    runtime.start_jax(a)
     from soro_spt.analysis import model_arm
     from soro_spt.control import registry
 

@@ -38,7 +38,7 @@ import itertools
 import os
 import time
 
-from experiments import cli, paper, records
+from experiments import cli, paper, records, runtime
 
 CONFIG = paper.EXPERIMENT_1
 HOLDS = ("acceleration", "torque")
@@ -88,7 +88,7 @@ def main(argv=None):
 def _main(argv):
     a = _parse(argv)
     cli.check_writable(json_path=a.json, folders=() if a.no_figures else (a.out,))
-    cli.start_jax(a)
+    runtime.start_jax(a)
     from soro_spt.analysis import period_map, spectral_radius
 
     arm, partition, reference = paper.setup(CONFIG)
@@ -99,7 +99,7 @@ def _main(argv):
         t0 = time.perf_counter()
         for hold, h, m, d in itertools.product(a.holds, a.h_fast, a.slow_every, a.delays):
             late = f", delay {d} periods" if d else ""
-            with cli.compiling(f"{name}, {hold} hold, h_f = {h:g} s, m = {m}{late}: the "
+            with runtime.compiling(f"{name}, {hold} hold, h_f = {h:g} s, m = {m}{late}: the "
                                f"one-period map"):
                 pm = period_map(arm, ctrl, reference, h_fast=h, slow_every=m, hold=hold,
                                 delay=d * h)

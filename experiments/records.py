@@ -110,7 +110,7 @@ def dump_json(path, payload):
 # ---------------------------------------------------------------- measures of a run
 # One implementation, in the library (soro_spt.analysis.metrics), re-exported here for
 # the programs; resolved on first use, so that importing this module does not import
-# JAX before experiments.cli.start_jax has configured it.
+# JAX before experiments.runtime.start_jax has configured it.
 
 _FROM_ANALYSIS = ("SETTLING_BAND", "SETTLING_MIN_DWELL", "SETTLING_FLOOR_FACTOR", "settling_time",
                   "peak_torque", "metrics", "run_row", "evaluation_weights", "time_to")

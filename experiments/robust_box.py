@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import time
 
-from experiments import cli, paper, records
+from experiments import cli, digital, paper, records, runtime
 
 NAME = "robust_box"
 EXPERIMENTS = {1: paper.EXPERIMENT_1, 2: paper.EXPERIMENT_2}
@@ -73,7 +73,7 @@ def _arguments():
     ap.add_argument("--spectral-radius", action="store_true",
                     help="spectral radius of the linearised one-slow-period map at the target "
                          "(torque hold) instead of the runs")
-    cli.add_digital(ap)
+    digital.add_digital(ap)
     return ap
 
 
@@ -88,9 +88,9 @@ OUTPUTS = ("settling_time", "final_error", "peak_torque", "status", "peak_error"
            "failure_time")
 
 
-def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every, floor=0.0, **digital):
+def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every, floor=0.0, **loop_kw):
     """All members as one vmapped batch: ``(per-member numbers as arrays, wall times)``.
-    ``floor``: the settling rule's noise floor (strain); ``digital``: simulate's
+    ``floor``: the settling rule's noise floor (strain); ``loop_kw``: simulate's
     ``noise=``, ``delay=``, ``u_max=`` (the same for every member)."""
     import equinox as eqx
     import jax
@@ -108,7 +108,7 @@ def run_box(name, cfg, deltas, gains, *, hold, t1, h_fast, slow_every, floor=0.0
     def member(delta, numbers):  # numeric gains traced: one executable for any values
         out = model_error_run(arm, ref, cfg["pieces"], delta, lambda model: _controller(
             name, cfg, partition, dict(choices, **numbers), model), t1=t1, h_fast=h_fast,
-            slow_every=slow_every, hold=hold, floor=floor, **SOLVER, **digital)
+            slow_every=slow_every, hold=hold, floor=floor, **SOLVER, **loop_kw)
         return {k: out[k] for k in OUTPUTS}
 
     fn = eqx.filter_jit(eqx.filter_vmap(member, in_axes=(0, None)))
@@ -159,12 +159,12 @@ def _main(argv):
     h_fast = a.h_fast or cfg["h_fast"]
     slow_every = a.slow_every or cfg["slow_every"]
     gains = cli.gain_values(a.gain)
-    cli.check_digital(a, h_fast=h_fast, t1=a.t1)
+    digital.check_digital(a, h_fast=h_fast, t1=a.t1)
     if a.spectral_radius and a.noise is not None:
         raise cli.CliError("--spectral-radius linearises the noise-free loop: --noise does "
                            "not apply (--delay and --u-max do)")
     cli.check_writable(json_path=a.json)
-    cli.start_jax(a)
+    runtime.start_jax(a)
     from soro_spt.control import registry
 
     registry.check_gains(a.controller, gains)
@@ -178,12 +178,12 @@ def _main(argv):
                   fast=cfg["fast"], strain=list(cfg["strain"]), hold=a.hold, t1=a.t1,
                   h_fast=h_fast, h_slow=h_fast * slow_every, gains=gains, deltas=DELTAS,
                   solver=SOLVER, band=records.SETTLING_BAND,
-                  min_dwell=records.SETTLING_MIN_DWELL, **cli.digital_config(a))
+                  min_dwell=records.SETTLING_MIN_DWELL, **digital.digital_config(a))
     command = records.command_line(f"experiments.{NAME}", argv)
-    digital = cli.digital_kwargs(a)
+    loop_kw = digital.digital_kwargs(a)
     if a.spectral_radius:
         radii = spectral_radii(a.controller, cfg, box, gains, h_fast=h_fast,
-                               slow_every=slow_every, **digital)
+                               slow_every=slow_every, **loop_kw)
         rows = [dict(member=n, **{k: v for k, v in d.items()}, **r)
                 for (n, d), r in zip(box, radii)]
         print(cli.table(rows, [("member", "model error"), ("spectral_radius", "rho"),
@@ -193,7 +193,7 @@ def _main(argv):
     out, compile_time, run_time = run_box(a.controller, cfg, [d for _, d in box], gains,
                                           hold=a.hold, t1=a.t1, h_fast=h_fast,
                                           slow_every=slow_every,
-                                          floor=cli.settling_floor(a), **digital)
+                                          floor=digital.settling_floor(a), **loop_kw)
     out = {k: np.asarray(v) for k, v in out.items()}
     rows = []
     for i, (n, d) in enumerate(box):

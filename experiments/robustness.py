@@ -35,7 +35,7 @@ import argparse
 import os
 import time
 
-from experiments import cli, paper, records
+from experiments import cli, digital, paper, records, runtime
 
 CONFIG = paper.EXPERIMENT_1
 PARAMETERS = ("young", "viscosity", "density", "tip_force")
@@ -100,7 +100,7 @@ def _parse(argv):
     ap.add_argument("--layout", choices=("auto", "vmap", "map"), default="auto",
                     help="batch layout of soro_spt.sweep (default auto: map on CPUs)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
-    cli.add_digital(ap)
+    digital.add_digital(ap)
     a = ap.parse_args(argv)
     base = QUICK if a.quick else FULL
     a.controllers = list(dict.fromkeys(a.controllers or names))
@@ -108,7 +108,7 @@ def _parse(argv):
     a.t1 = base["t1"] if a.t1 is None else a.t1
     a.corners = base["corners"] if a.corners is None else a.corners
     cli.check_schedule(a.t1, CONFIG["h_fast"], CONFIG["slow_every"])
-    cli.check_digital(a, h_fast=CONFIG["h_fast"], t1=a.t1)
+    digital.check_digital(a, h_fast=CONFIG["h_fast"], t1=a.t1)
     return a
 
 
@@ -119,7 +119,7 @@ def main(argv=None):
 def _main(argv):
     a = _parse(argv)
     cli.check_writable(json_path=a.json, folders=(a.out,))
-    jax = cli.start_jax(a, host_devices=os.cpu_count())
+    jax = runtime.start_jax(a, host_devices=os.cpu_count())
 
     from soro_spt.analysis import error_sweeps, model_arm, summarise_members
     from soro_spt.control import registry
@@ -137,10 +137,10 @@ def _main(argv):
                     min_dwell=records.SETTLING_MIN_DWELL,
                     nominal=dict(young=110e3, viscosity=3e3, density=2000.0, tip_force=10.0),
                     span=SPAN, corners=CORNERS)
-    digital, digital_kw = cli.digital_config(a), cli.digital_kwargs(a)
+    digital_rec, digital_kw = digital.digital_config(a), digital.digital_kwargs(a)
     # The sweeps' metadata names the digital loop only where there is one: the chunks of
     # an ideal loop written before these options existed stay reusable.
-    loop = dict(digital=digital) if digital_kw else {}
+    loop = dict(digital=digital_rec) if digital_kw else {}
     rows, timings = [], {}
     t_all = time.perf_counter()
     for name in a.controllers:
@@ -148,7 +148,7 @@ def _main(argv):
         nominal_ctrl = controller_for(name, cfg, partition, exact)
         fn = member_function(name, cfg, plant, partition, reference, t1=a.t1,
                              h_fast=cfg["h_fast"], slow_every=cfg["slow_every"],
-                             max_steps=a.max_steps, floor=cli.settling_floor(a),
+                             max_steps=a.max_steps, floor=digital.settling_floor(a),
                              **digital_kw)
         meta = dict(settings, **loop, controller=name,
                     controller_type=type(nominal_ctrl).__name__,
@@ -198,7 +198,7 @@ def _main(argv):
     records.write_json(
         a.json, experiment="robustness",
         command=records.command_line("experiments.robustness", argv),
-        config=dict(settings, **digital, controllers=a.controllers, values=a.values,
+        config=dict(settings, **digital_rec, controllers=a.controllers, values=a.values,
                     corners_included=a.corners, chunk_size=chunk, layout=a.layout),
         units={"errors": "1 (relative error of the controller's model)",
                "failure_time": "s (simulated; start of the failing period)",

@@ -24,7 +24,7 @@ from __future__ import annotations
 import os
 import time
 
-from experiments import cli, paper, records
+from experiments import cli, paper, records, runtime
 
 CONFIG = paper.EXPERIMENT_1
 #: What --quick costs (2-core CPU shared with other work).
@@ -144,7 +144,7 @@ def main(argv=None):
 def _main(argv):
     a = _parse(argv)
     cli.check_writable(json_path=a.json, folders=(a.out,))
-    jax = cli.start_jax(a, host_devices=os.cpu_count())  # every core a device
+    jax = runtime.start_jax(a, host_devices=os.cpu_count())  # every core a device
     a.band = records.SETTLING_BAND if a.band is None else a.band  # (imports the library)
     if a.coordinator:
         jax.distributed.initialize(coordinator_address=a.coordinator,

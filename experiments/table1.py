@@ -5,7 +5,7 @@ experiments.fair_table: the fair one; docs/table1.md)."""
 
 from __future__ import annotations
 
-from experiments import cli, paper, records
+from experiments import cli, paper, records, runtime
 
 CONFIGS = paper.TABLE_1
 PAPER = paper.PAPER_TABLE_1_TIMES
@@ -56,7 +56,7 @@ def confirm(period):
 
 class TimedRuns:
     """``run(q0, qd0, held0) -> Solution`` for ``soro_spt.analysis.simulate_until``: one
-    program (``cli.compiled_run``, kept per settings, controller structure and arm
+    program (``runtime.compiled_run``, kept per settings, controller structure and arm
     shape), its compilation and each run's wall time recorded. ``None`` initial values:
     the rest strain, at rest, held zeros in the structure of ``ctrl.init`` (the first
     sample replaces them); ``u_max`` ``None``: no bound (the same program)."""
@@ -88,7 +88,7 @@ class TimedRuns:
                                      u_max=u_max, **settings)
 
         key = ("table1", tuple(sorted((k, repr(v)) for k, v in settings.items())))
-        sol, c, r = cli.compiled_run(go, arm, ctrl, ref, q0, qd0, held0, u_max, key=key,
+        sol, c, r = runtime.compiled_run(go, arm, ctrl, ref, q0, qd0, held0, u_max, key=key,
                                      what=self.label)
         self.compile_time += c
         self.walls.append(r)

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import time
 
-from experiments import cli, paper, records
+from experiments import cli, digital, paper, records, runtime
 
 NAME = "tendon_arm"
 ACTUATORS = ("tendons", "chambers")
@@ -76,7 +76,7 @@ def build_parser():
     ap.add_argument("--slow-every", type=cli.positive_int, default=10)
     ap.add_argument("--rho", type=cli.positive, default=0.01,
                     help="lqr: the weight of the efforts in its cost (default %(default)s)")
-    cli.add_digital(ap, u_max=False)  # the actuators bound the efforts
+    digital.add_digital(ap, u_max=False)  # the actuators bound the efforts
     ap.add_argument("--box", action="store_true", help="every member of the model-error box")
     ap.add_argument("--model", action="append", default=[], metavar="KEY=VALUE",
                     help="one model error (young, viscosity, density, tip_force, offset_scale)")
@@ -98,7 +98,7 @@ def _check(args):
     args.efforts = None if args.target_efforts is None else _vector(args.target_efforts,
                                                                     "--target-efforts")
     args.tip = None if args.target_tip is None else _vector(args.target_tip, "--target-tip")
-    cli.check_digital(args, h_fast=args.h_fast, t1=args.t1)
+    digital.check_digital(args, h_fast=args.h_fast, t1=args.t1)
     if args.tip is not None and len(args.tip) != 3:
         raise cli.CliError(f"--target-tip must be three numbers x,y,z, got {len(args.tip)}")
     if args.efforts is not None and any(a < 0 for a in args.efforts):
@@ -118,7 +118,7 @@ def _targets(arm, act, args):
 
     names, targets, skipped = actuated_targets(
         arm, act, efforts=args.efforts, tip=args.tip, count=args.targets,
-        tip_count=args.tip_targets, seed=args.seed, progress=cli.compiling,
+        tip_count=args.tip_targets, seed=args.seed, progress=runtime.compiling,
         labels=dict(efforts="--target-efforts", tip="--target-tip", count="--targets",
                     tip_count="--tip-targets"))
     for k, miss in skipped:
@@ -138,14 +138,14 @@ def _members(args):
 def run(args):
     _check(args)
     cli.check_writable(json_path=args.json, folders=() if args.no_figures else (args.out,))
-    cli.start_jax(args)
+    runtime.start_jax(args)
     import numpy as np
 
     import soro_spt
     from soro_spt.analysis import actuated as A
 
     rows, figures = [], []
-    digital = cli.digital_kwargs(args)
+    loop_kw = digital.digital_kwargs(args)
     for n in args.pieces:
         arm, act = _plant(args.actuators, n)
         names, targets = _targets(arm, act, args)
@@ -162,12 +162,12 @@ def run(args):
                 model_actuation=model_act)
             for cname, ctrl in controllers.items():
                 t = time.perf_counter()
-                with cli.compiling(f"{cname} on {member}"):
+                with runtime.compiling(f"{cname} on {member}"):
                     out, qs, us = A.actuated_batch(
                         arm, act, ctrl, targets, t1=args.t1, h_fast=args.h_fast,
                         slow_every=args.slow_every, q0=q0, model=model,
-                        model_actuation=model_act, floor=cli.settling_floor(args),
-                        **digital)
+                        model_actuation=model_act, floor=digital.settling_floor(args),
+                        **loop_kw)
                 wall = time.perf_counter() - t
                 for k, name in enumerate(names):
                     rows.append(dict(pieces=n, controller=cname, target=name, parameter=member,
@@ -206,7 +206,7 @@ def _write(args, rows):
         f"experiments.{NAME}", args.argv), config=dict(
             actuators=args.actuators, pieces=args.pieces, t1=args.t1, h_fast=args.h_fast,
             slow_every=args.slow_every, seed=args.seed, box=args.box, errors=args.errors,
-            rho=args.rho, **cli.digital_config(args)),
+            rho=args.rho, **digital.digital_config(args)),
         rows=rows, units=dict(tip_error="m", peak_effort="N or Pa", min_effort="N or Pa",
                               peak_clip="N or Pa", saturated_fraction="1 (share of samples)"))
 

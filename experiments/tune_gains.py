@@ -22,7 +22,7 @@ import json
 import os
 import time
 
-from experiments import cli, paper, records
+from experiments import cli, paper, records, runtime
 
 CONFIG = paper.EXPERIMENT_1
 #: The defaults: experiment 1 (6 pieces, 4 fast, 10 s, h_f = 0.01 s, h_s = 0.1 s), 30 steps.
@@ -128,7 +128,7 @@ def main(argv=None):
 def _main(argv):
     a = _parse(argv)
     cli.check_writable(json_path=a.json, folders=() if a.no_figures else (a.out,))
-    cli.start_jax(a)
+    runtime.start_jax(a)
     import jax.numpy as jnp
     import numpy as np
 
@@ -147,14 +147,14 @@ def _main(argv):
     t0 = time.perf_counter()
     first = contextlib.ExitStack()  # the compiling line, closed by the first iteration
     checked = "" if a.no_check else ", its gradient checked"
-    first.enter_context(cli.compiling(f"the cost gradient ({a.mode} mode through the closed "
+    first.enter_context(runtime.compiling(f"the cost gradient ({a.mode} mode through the closed "
                                       f"loop; the first iteration{checked})"))
     bars = []  # the bar starts after the compiling line has ended (no mixed lines)
 
     def log(i, J, g):
         if not bars:
             first.close()
-            bars.append(cli.progress(a.steps + 1, "tuning", unit="iter",
+            bars.append(runtime.progress(a.steps + 1, "tuning", unit="iter",
                                      disable=a.no_progress))
         bars[0].update(1)
         bars[0].set_postfix_str(f"J = {cli.fmt(J)}")

@@ -26,7 +26,7 @@ from __future__ import annotations
 import os
 import time
 
-from experiments import cli, paper, records
+from experiments import cli, digital, paper, records, runtime
 
 NAME = "two_axis"
 CONFIG = paper.EXPERIMENT_1
@@ -59,7 +59,7 @@ def arguments(name: str, doc: str, quick_cost: str = QUICK_COST):
     ap.add_argument("--model", nargs="+", default=[], metavar="KEY=VALUE",
                     help="the controller's arm differs from the plant: paper_arm overrides, "
                          "a number or a comma-separated vector (young=108.9e3 tip_force=0,9,0)")
-    cli.add_digital(ap)
+    digital.add_digital(ap)
     return ap
 
 
@@ -123,7 +123,7 @@ def simulate_row(arm, ctrl, ref, model_arm, cfg, *, plant="full", hold="accelera
         sol = soro_spt.simulate(arm, ctrl, ref, throw=False, model=model, noise=noise, **kw)
         return sol, records.metrics(sol, ref, floor=floor)
 
-    (sol, measured), c, r = cli.compiled_run(go, arm, ctrl, ref, model_arm, noise,
+    (sol, measured), c, r = runtime.compiled_run(go, arm, ctrl, ref, model_arm, noise,
                                              jnp.asarray(float(floor)), what=what,
                                              key=("simulate", tuple(sorted(kw.items()))))
     return sol, records.run_row(sol, ref, c, r, measured=measured, **(labels or {}))
@@ -212,17 +212,17 @@ def _main(argv, name, config, quick, doc, quick_cost):
         cfg["strain"] = tuple(a.strain)
     model = cli.key_values(a.model)
     cli.check_schedule(cfg["t1"], cfg["h_fast"], cfg["slow_every"])
-    cli.check_digital(a, h_fast=cfg["h_fast"], t1=cfg["t1"])
+    digital.check_digital(a, h_fast=cfg["h_fast"], t1=cfg["t1"])
     cli.check_writable(json_path=a.json, folders=() if a.no_figures else (a.out,))
-    jax = cli.start_jax(a)
+    jax = runtime.start_jax(a)
     t0 = time.perf_counter()
     arm, ctrl, ref, model_arm = build(cfg, a.controller, model)
-    digital = cli.digital_kwargs(a)
+    loop_kw = digital.digital_kwargs(a)
     results = {plant: simulate_row(arm, ctrl, ref, model_arm, cfg, plant=plant, hold=a.hold,
                                    what=f"{a.controller.upper()} on the {plant} plant",
                                    labels=dict(controller=a.controller, plant=plant,
                                                hold=a.hold),
-                                   floor=cli.settling_floor(a), **digital)
+                                   floor=digital.settling_floor(a), **loop_kw)
                for plant in plants_for(ctrl, a.quick)}
     rows = [row for _, row in results.values()]
     print()
@@ -241,7 +241,7 @@ def _main(argv, name, config, quick, doc, quick_cost):
     total = time.perf_counter() - t0
     print(f"total {cli.fmt(total)} s on {jax.devices()[0].platform} ({os.cpu_count()} CPUs)")
     config_out = dict(cfg, controller=a.controller, hold=a.hold, arm="paper", model=model,
-                      **cli.digital_config(a),
+                      **digital.digital_config(a),
                       settling=dict(band=records.SETTLING_BAND,
                                     min_dwell=records.SETTLING_MIN_DWELL,
                                     floor_factor=records.SETTLING_FLOOR_FACTOR), **SOLVER)

@@ -44,7 +44,7 @@ import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 
-from experiments import cli, records
+from experiments import cli, records, runtime
 
 
 def _print_quadrature(study):
@@ -126,7 +126,7 @@ def compile_all(progs, workers=None):
     """Compile ``progs`` on ``workers`` threads (default: one per CPU core; XLA compiles
     outside the GIL), printing one ``compiling ...`` line with the elapsed time."""
     workers = workers or max(1, min(len(progs), os.cpu_count() or 1))
-    with cli.compiling(f"{len(progs)} programs on {workers} threads"):
+    with runtime.compiling(f"{len(progs)} programs on {workers} threads"):
         with ThreadPoolExecutor(workers) as pool:
             for f in [pool.submit(thunk) for _, thunk in progs]:
                 f.result()
@@ -136,7 +136,7 @@ def _main(argv):
     ap = cli.parser("experiments.validate_model", __doc__, quick=QUICK_COST)
     args = ap.parse_args(argv)
     cli.check_writable(json_path=args.json)
-    cli.start_jax(args)
+    runtime.start_jax(args)
     from soro_spt.reference import validation
 
     quick = args.quick
@@ -156,7 +156,7 @@ def _main(argv):
          _print_large_deflection),
     ]
     results = {"quick": quick}
-    with cli.progress(len(sections), "validate_model", unit="section") as bar:
+    with runtime.progress(len(sections), "validate_model", unit="section") as bar:
         for name, run, show in sections:
             bar.set_postfix_str(name)
             t, c = time.perf_counter(), time.process_time()

@@ -97,7 +97,7 @@ def _release_compiled_programs():
     if rss is None or rss < RELEASE_ABOVE:
         return
     jax.clear_caches()
-    cli = sys.modules.get("experiments.cli")  # the programs' own cache of compiled runs
-    if cli is not None:
-        cli.forget_compiled()
+    runtime = sys.modules.get("experiments.runtime")  # the programs' own compiled runs
+    if runtime is not None:
+        runtime.forget_compiled()
     gc.collect()

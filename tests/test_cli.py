@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from benchmarks import bench_compile, bench_regulation, bench_stiff
-from experiments import (cli, five_axis, gradient_check, noise_delay, rates, records,
-                         robust_box, robustness, sweep_gains, tendon_arm, tune_gains, two_axis)
+from experiments import (cli, digital, five_axis, gradient_check, noise_delay, rates, records,
+                         robust_box, robustness, runtime, sweep_gains, tendon_arm, tune_gains,
+                         two_axis)
 from soro_spt import precision
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -79,7 +80,7 @@ BAD = [
     (robust_box, ["--controller", "spt", "--gain", "omega=1"], "got 'omega'"),
 ]
 
-#: The digital loop's options (cli.add_digital, cli.check_digital): h_f = 0.01 s in every
+#: The digital loop's options (digital.add_digital, digital.check_digital): h_f = 0.01 s in every
 #: program's default configuration; a horizon of 1 s for the delay that is too long.
 BAD_DIGITAL = [
     (["--noise=-1e-4,0"], "--noise must be two finite numbers >= 0"),
@@ -160,37 +161,37 @@ def test_key_values_parses_numbers_and_vectors():
 
 
 def test_digital_kwargs_are_simulate_s_keywords():
-    """cli.add_digital's options, checked by cli.check_digital, as soro_spt.simulate's
+    """digital.add_digital's options, checked by digital.check_digital, as soro_spt.simulate's
     keywords (only those set) and their JSON record; nothing simulated."""
     import jax
     import jax.numpy as jnp
 
     import soro_spt
 
-    ap = cli.add_digital(cli.parser("x", ""))
+    ap = digital.add_digital(cli.parser("x", ""))
     a = ap.parse_args(["--noise", "1e-4,2e-3", "--noise-seed", "3", "--delay", "0.02",
                        "--u-max", "600", "--floor", "5e-3"])
-    cli.check_digital(a, h_fast=0.01, t1=1.0)
-    kw = cli.digital_kwargs(a)
+    digital.check_digital(a, h_fast=0.01, t1=1.0)
+    kw = digital.digital_kwargs(a)
     assert set(kw) == {"noise", "delay", "u_max"} and kw["delay"] == 0.02 and kw["u_max"] == 600.0
     noise = kw["noise"]
     assert isinstance(noise, soro_spt.Noise)
     assert float(noise.q_std) == 1e-4 and float(noise.qd_std) == 2e-3
     assert jnp.array_equal(jax.random.key_data(noise.key), jax.random.key_data(jax.random.key(3)))
-    assert cli.digital_config(a) == dict(noise=[1e-4, 2e-3], noise_seed=3, delay=0.02,
+    assert digital.digital_config(a) == dict(noise=[1e-4, 2e-3], noise_seed=3, delay=0.02,
                                          floor=5e-3, u_max=600.0)
-    assert cli.settling_floor(a) == 5e-3  # the settling rule's, not a simulate keyword
+    assert digital.settling_floor(a) == 5e-3  # the settling rule's, not a simulate keyword
     plain = ap.parse_args([])  # the defaults: an ideal loop, no keywords
-    cli.check_digital(plain, h_fast=0.01, t1=1.0)
-    assert cli.digital_kwargs(plain) == {}
-    assert cli.digital_config(plain) == dict(noise=None, noise_seed=0, delay=0.0, floor=0.0,
+    digital.check_digital(plain, h_fast=0.01, t1=1.0)
+    assert digital.digital_kwargs(plain) == {}
+    assert digital.digital_config(plain) == dict(noise=None, noise_seed=0, delay=0.0, floor=0.0,
                                              u_max=None)
-    assert cli.settling_floor(plain) == 0.0
-    nd = cli.add_digital(cli.parser("x", ""), noise_default=(1e-4, 1e-3), delay_default=0.01,
+    assert digital.settling_floor(plain) == 0.0
+    nd = digital.add_digital(cli.parser("x", ""), noise_default=(1e-4, 1e-3), delay_default=0.01,
                          u_max=False).parse_args([])
-    cli.check_digital(nd, h_fast=0.01, t1=1.0)
-    assert set(cli.digital_kwargs(nd)) == {"noise", "delay"}
-    assert "u_max" not in cli.digital_config(nd)
+    digital.check_digital(nd, h_fast=0.01, t1=1.0)
+    assert set(digital.digital_kwargs(nd)) == {"noise", "delay"}
+    assert "u_max" not in digital.digital_config(nd)
 
 
 def test_check_schedule():
@@ -314,12 +315,12 @@ def test_an_entry_point_keeps_the_cache_folder_the_process_has(tmp_path, monkeyp
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     try:
         jax.config.update("jax_compilation_cache_dir", mine)
-        cli._configure(jax, argparse.Namespace(no_cache=False))
+        runtime._configure(jax, argparse.Namespace(no_cache=False))
         assert jax.config.jax_compilation_cache_dir == mine
         jax.config.update("jax_compilation_cache_dir", None)
-        cli._configure(jax, argparse.Namespace(no_cache=False))
-        assert jax.config.jax_compilation_cache_dir == cli.cache_dir()
-        assert cli.cache_dir().startswith(str(tmp_path / "xdg"))
+        runtime._configure(jax, argparse.Namespace(no_cache=False))
+        assert jax.config.jax_compilation_cache_dir == runtime.cache_dir()
+        assert runtime.cache_dir().startswith(str(tmp_path / "xdg"))
     finally:
         for name, value in before.items():
             jax.config.update(name, value)
