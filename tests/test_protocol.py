@@ -74,6 +74,33 @@ def test_the_held_state_keeps_its_structure_and_the_command_its_shape(label, ctr
     assert not np.allclose(np.asarray(u[0]), np.asarray(u[1]))
 
 
+@pytest.mark.parametrize("label, ctrl, actuated", CASES, ids=[c[0] for c in CASES])
+def test_the_declared_capabilities_are_what_the_law_does(label, ctrl, actuated):
+    """``has_slow_layer``: the simulator calls sample_slow only when it is declared, so a
+    law that acts there must say so (and one that does not, must not); ``decomposable``:
+    a partition and a coupling of the partition's sizes."""
+    from soro_spt.partition import Partition
+
+    _, _, held, _ = _samples(ctrl, actuated)
+    before, after = (jax.tree_util.tree_leaves(h) for h in held[:2])
+    changed = any(not np.array_equal(np.asarray(x), np.asarray(y))
+                  for x, y in zip(before, after))
+    assert changed == ctrl.has_slow_layer
+    if ctrl.decomposable:
+        assert isinstance(ctrl.partition, Partition)
+        qdd_s, qdd_f = ctrl.coupling(held[-1])
+        assert jnp.shape(qdd_s) == (ctrl.partition.slow_dof,)
+        assert jnp.shape(qdd_f) == (ctrl.partition.fast_dof,)
+    else:
+        with pytest.raises(NotImplementedError):
+            ctrl.coupling(held[-1])
+
+
+def test_the_two_rate_laws_with_a_coupling_are_the_decomposable_ones():
+    assert {n for n, c in FULL.items() if c.decomposable} == {"spt", "ct"}
+    assert {n for n, c in FULL.items() if c.has_slow_layer} == {"spt", "robust"}
+
+
 @pytest.mark.parametrize("name", list(FULL))
 def test_other_gains_are_other_leaves_of_the_same_tree(name):
     other = {"spt": dict(kp=2.0, kd=1.0, tau=0.5), "pd": dict(kp=2.0, kd=1.0),

@@ -98,6 +98,7 @@ class ActuatorPID(Controller):
     ki: jax.Array = eqx.field(converter=as_float_array, default=0.0)
 
     commands = "efforts"
+    has_slow_layer = True
 
     def __check_init__(self):
         for name in ("kp", "kd", "ki"):

@@ -62,6 +62,8 @@ class ComputedTorqueController(Controller):
     tau: jax.Array | None = eqx.field(converter=_optional_float, default=None)
     lam: jax.Array = eqx.field(converter=as_float_array, default=0.5)
 
+    decomposable = True
+
     def __check_init__(self):
         who = "ComputedTorqueController"
         if not isinstance(self.partition, Partition):

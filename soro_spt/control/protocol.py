@@ -7,7 +7,9 @@ calls, at two rates (a fast period ``h_f`` and a slow period ``h_s = m h_f``):
 - ``init(terms, t, q, qd, ref) -> held``: the held pytree before the first sample
   (its structure and shapes; values are replaced at the first sample);
 - ``sample_slow(terms, t, q, qd, ref, held) -> held``: at every slow instant
-  (default: nothing; single-rate controllers act at the fast rate only). The
+  (default: nothing; single-rate controllers act at the fast rate only; a controller
+  that implements it declares ``has_slow_layer = True``, and the simulator calls it
+  only then). The
   class attribute ``slow_terms`` names the :class:`~soro_spt.terms.ModelTerms`
   methods it shares with the fast layer (e.g. ``("mass_matrix",)``): the simulator
   forms them before the slow layer's branch, at every fast sample, so name only
@@ -35,8 +37,8 @@ arm evaluated at the state it sampled. ``ref = (q^d, qd^d, qdd^d)`` is the refer
 at the sample time.
 
 Controllers that split the arm into fast and slow pieces can also run on the
-paper's decomposed plant: they have a field ``partition`` (a
-:class:`~soro_spt.partition.Partition`) and implement
+paper's decomposed plant: they declare ``decomposable = True``, have a field
+``partition`` (a :class:`~soro_spt.partition.Partition`) and implement
 ``coupling(held) -> (qdd_s, qdd_f)``, the held accelerations each subsystem assumes
 for the other.
 """
@@ -48,7 +50,6 @@ from typing import ClassVar
 
 import equinox as eqx
 
-from ..partition import Partition
 
 __all__ = ["Controller"]
 
@@ -65,10 +66,13 @@ class Controller(eqx.Module):
     #: actuators in ``terms.actuation`` (:mod:`soro_spt.actuation`).
     commands: ClassVar[str] = "force"
 
-    @property
-    def has_slow_layer(self) -> bool:
-        """Whether :meth:`sample_slow` does anything (it is overridden)."""
-        return type(self).sample_slow is not Controller.sample_slow
+    #: Whether :meth:`sample_slow` does anything (declared by the law; a wrapper
+    #: forwards its inner law's as a property).
+    has_slow_layer: ClassVar[bool] = False
+
+    #: Whether ``plant="decomposed"`` applies: a fast/slow ``partition`` and a
+    #: :meth:`coupling` of its own.
+    decomposable: ClassVar[bool] = False
 
     @abc.abstractmethod
     def check(self, arm) -> None:
@@ -114,9 +118,3 @@ class Controller(eqx.Module):
         """``(qdd_s, qdd_f)``: held accelerations each subsystem assumes for the other."""
         raise NotImplementedError(f"{type(self).__name__} has no fast/slow coupling")
 
-    @property
-    def decomposable(self) -> bool:
-        """Whether ``plant="decomposed"`` applies: a fast/slow partition and a
-        :meth:`coupling` of its own."""
-        return (isinstance(getattr(self, "partition", None), Partition)
-                and type(self).coupling is not Controller.coupling)

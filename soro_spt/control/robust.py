@@ -97,6 +97,7 @@ class RobustStrainRegulator(Controller):
     coupled: bool = eqx.field(static=True, default=True)
 
     slow_terms = ("mass_matrix", "gravity_and_tip")
+    has_slow_layer = True
 
     def __check_init__(self):
         if not isinstance(self.partition, Partition):

@@ -57,6 +57,8 @@ class SPTController(Controller):
     #: ``M`` is shared with the fast layer's sample; ``s``, read by the slow layer only,
     #: is formed inside its branch (from the shared per-piece terms).
     slow_terms = ("mass_matrix",)
+    has_slow_layer = True
+    decomposable = True
 
     def __check_init__(self):
         if not isinstance(self.partition, Partition):
