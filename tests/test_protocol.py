@@ -132,3 +132,12 @@ def test_a_compiled_sample_is_traced_once_for_every_gain():
         u = command(helpers.full_force_controllers(pd=dict(kp=kp))["pd"], q, qd, r)
         assert bool(jnp.all(jnp.isfinite(u)))
     assert traces == ["PDController"]
+
+
+def test_a_slow_layer_must_be_declared():
+    from soro_spt.control import Controller
+
+    with pytest.raises(TypeError, match="Forgetful defines sample_slow: declare has_slow_layer"):
+        class Forgetful(Controller):
+            def sample_slow(self, terms, t, q, qd, ref, held):
+                return held

@@ -44,6 +44,8 @@ class SlowProbe(Probe):
     """The probe with a slow layer: it holds the time and ``tr M`` of its last slow sample
     (its torque ignores them)."""
 
+    has_slow_layer = True
+
     def init(self, terms, t, q, qd, ref):
         return ref[0], jnp.asarray(-1.0, q.dtype), jnp.zeros((), q.dtype)
 
@@ -61,7 +63,7 @@ class SlowProbe(Probe):
 
 
 class SharedSlowProbe(SlowProbe):
-    slow_terms = ("mass_matrix",)  # formed once for both layers at a slow instant
+    slow_terms = (S.ModelTerms.mass_matrix,)  # formed once for both layers at a slow instant
 
 
 @pytest.mark.slow

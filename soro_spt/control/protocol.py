@@ -9,9 +9,9 @@ calls, at two rates (a fast period ``h_f`` and a slow period ``h_s = m h_f``):
 - ``sample_slow(terms, t, q, qd, ref, held) -> held``: at every slow instant
   (default: nothing; single-rate controllers act at the fast rate only; a controller
   that implements it declares ``has_slow_layer = True``, and the simulator calls it
-  only then). The
-  class attribute ``slow_terms`` names the :class:`~soro_spt.terms.ModelTerms`
-  methods it shares with the fast layer (e.g. ``("mass_matrix",)``): the simulator
+  only then). The class attribute ``slow_terms`` lists the
+  :class:`~soro_spt.terms.ModelTerms` methods it shares with the fast layer (e.g.
+  ``(ModelTerms.mass_matrix,)``; a misspelt one fails at import): the simulator
   forms them before the slow layer's branch, at every fast sample, so name only
   terms the fast layer reads too. Any other term the slow layer reads is formed
   inside its branch, from what is already formed (e.g. ``s`` from the shared
@@ -46,6 +46,8 @@ for the other.
 from __future__ import annotations
 
 import abc
+import inspect
+from collections.abc import Callable
 from typing import ClassVar
 
 import equinox as eqx
@@ -59,7 +61,7 @@ class Controller(eqx.Module):
 
     #: The ``ModelTerms`` methods :meth:`sample_slow` shares with the fast layer's sample
     #: at the same instant (formed before its branch, at every fast sample).
-    slow_terms: ClassVar[tuple[str, ...]] = ()
+    slow_terms: ClassVar[tuple[Callable, ...]] = ()
 
     #: What :meth:`torque` / :meth:`held_torque` return: ``"force"``, a generalised force
     #: (6N,) on every strain (full actuation), or ``"efforts"``, the efforts (m,) of the
@@ -73,6 +75,14 @@ class Controller(eqx.Module):
     #: Whether ``plant="decomposed"`` applies: a fast/slow ``partition`` and a
     #: :meth:`coupling` of its own.
     decomposable: ClassVar[bool] = False
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        # a slow layer the simulator would never call is an error, not a silent no-op
+        declared = inspect.getattr_static(cls, "has_slow_layer")
+        if "sample_slow" in cls.__dict__ and declared is False:
+            raise TypeError(f"{cls.__name__} defines sample_slow: declare "
+                            f"has_slow_layer = True (the simulator calls sample_slow only then)")
 
     @abc.abstractmethod
     def check(self, arm) -> None:

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 
 from ..arm import Arm, as_float_array, rest_strain
 from ..partition import Partition, merge, split
+from ..terms import ModelTerms
 from .gains import apply_gain, check_gain, check_gain_dim
 from .protocol import Controller
 from .references import tracking_errors
@@ -96,7 +97,7 @@ class RobustStrainRegulator(Controller):
     feedforward_rate: str = eqx.field(static=True, default="fast")
     coupled: bool = eqx.field(static=True, default=True)
 
-    slow_terms = ("mass_matrix", "gravity_and_tip")
+    slow_terms = (ModelTerms.mass_matrix, ModelTerms.gravity_and_tip)
     has_slow_layer = True
 
     def __check_init__(self):

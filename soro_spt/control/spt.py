@@ -20,6 +20,7 @@ import jax.numpy as jnp
 
 from ..arm import as_float_array, concrete
 from ..partition import Partition, blocks, merge, perturbation_ratio, split
+from ..terms import ModelTerms
 from .backstepping import FastBackstepping, SlowBackstepping, layered_lyapunov
 from .gains import check_gain_dim
 from .protocol import Controller
@@ -56,7 +57,7 @@ class SPTController(Controller):
 
     #: ``M`` is shared with the fast layer's sample; ``s``, read by the slow layer only,
     #: is formed inside its branch (from the shared per-piece terms).
-    slow_terms = ("mass_matrix",)
+    slow_terms = (ModelTerms.mass_matrix,)
     has_slow_layer = True
     decomposable = True
 

@@ -71,8 +71,8 @@ def sample_slow_if(controller, point: Sample, held, tick):
     first, outside the branch, and shared with the fast layer's sample."""
     if not controller.has_slow_layer:
         return held
-    for name in controller.slow_terms:
-        getattr(point.terms, name)()
+    for form in controller.slow_terms:
+        form(point.terms)
     inside = point.copy()
     return jax.lax.cond(tick, lambda h: sample(controller, inside, h, "slow"), lambda h: h, held)
 
