@@ -34,12 +34,11 @@ load +8 %), measurement noise ``--noise Q_STD,QD_STD`` (default 1e-4,1e-3, seed
 Estimated.design's ``acceleration_std``, ``disturbance_std``, ``substeps``. Settling
 is the experiments' rule (2 % of the initial error, held >= 2 s to the end), its band
 widened to 3 F with ``--floor F`` (the noise floor, strain) where that is larger.
+The loop and the four studies are soro_spt.analysis.noise_delay's.
 Docs: docs/sampled_data.md, "Noise and delay".
 """
 
 from __future__ import annotations
-
-import time
 
 from experiments import cli, digital, paper, records, runtime
 
@@ -108,158 +107,45 @@ def _check(a, cfg):
     return member, dict(ESTIMATOR, **est)
 
 
-class Loop:
-    """Experiment 1's loop: plant, reference, the regulator on a model, the estimator."""
+def _loop(a, cfg, estimator):
+    """The library's loop (soro_spt.analysis.NoiseDelayLoop) of the options."""
+    from soro_spt.analysis import NoiseDelayLoop
 
-    def __init__(self, a, cfg, estimator):
-        self.a, self.cfg, self.estimator = a, cfg, estimator
-        self.arm, self.partition, self.ref = paper.setup(cfg)
-        self.run_kw = dict(h_fast=cfg["h_fast"], slow_every=cfg["slow_every"], hold="torque",
-                           throw=False, **SOLVER)
-
-    def regulator(self, model):
-        return paper.controller("robust", self.cfg, self.partition, model=model,
-                                ramp=self.a.ramp, **self.a.gains)
-
-    def estimated(self, model, substeps=None):
-        from soro_spt.control import Estimated
-
-        kw = dict(self.estimator)
-        if substeps is not None:
-            kw["substeps"] = kw.get("substeps", substeps)
-        q_std, qd_std = self.a.noise
-        return Estimated.design(self.regulator(model), model, self.ref,
-                                h_fast=self.cfg["h_fast"], delay=self.a.delay,
-                                q_std=max(q_std, 1e-12), qd_std=max(qd_std, 1e-12), **kw)
-
-    def predicted(self, ctrl, model):
-        """soro_spt.analysis.noise_floor of ``ctrl`` on this loop (slow)."""
-        from soro_spt.analysis import noise_floor
-
-        return noise_floor(self.arm, ctrl, self.ref, q_std=self.a.noise[0],
-                           qd_std=self.a.noise[1], h_fast=self.cfg["h_fast"],
-                           slow_every=self.cfg["slow_every"], delay=self.a.delay,
-                           hold="torque", model=model)
-
-    def noise(self, scale=1.0):
-        return digital.measurement_noise(self.a, scale)
-
-    def simulate(self, controller, model, **kw):
-        import soro_spt
-
-        return soro_spt.simulate(self.arm, controller, self.ref, t1=self.a.t1, model=model,
-                                 **self.run_kw, **kw)
-
-    def row(self, sol, **labels):
-        """``analysis.run_row`` under the settling rule with ``--floor``, and the peak error."""
-        import numpy as np
-
-        from soro_spt import measures
-        from soro_spt.analysis import metrics, run_row
-
-        err = np.asarray(measures.strain_error(sol, self.ref))
-        row = run_row(sol, self.ref, measured=metrics(sol, self.ref, floor=self.a.floor),
-                      **labels)
-        return dict(row, peak_error=records.clean(np.nanmax(err)))
+    arm, partition, ref = paper.setup(cfg)
+    return NoiseDelayLoop(
+        arm, ref, lambda model: paper.controller("robust", cfg, partition, model=model,
+                                                 ramp=a.ramp, **a.gains),
+        h_fast=cfg["h_fast"], slow_every=cfg["slow_every"], t1=a.t1, noise=a.noise,
+        noise_seed=a.noise_seed, delay=a.delay, estimator=estimator, floor=a.floor,
+        hold="torque", **SOLVER)
 
 
-def table(loop, model):
-    """The issue's rows (raw) and the estimated law with noise and delay."""
-    d = loop.a.delay
-    raw = loop.regulator(model)
-    cases = [("u_max=600", dict(u_max=600.0)), (f"delay={d:g}", dict(delay=d)),
-             ("noise", dict(noise=loop.noise())), ("both", dict(noise=loop.noise(), delay=d)),
-             ("both, u_max=900", dict(noise=loop.noise(), delay=d, u_max=900.0))]
-    rows = []
-    for name, kw in cases:
-        rows.append(loop.row(loop.simulate(raw, model, **kw), law="raw", added=name))
-        _print_last(rows)
-    est = loop.estimated(model)
-    sol = loop.simulate(est, model, noise=loop.noise(), delay=d)
-    rows.append(loop.row(sol, law=f"estimated ({est.substeps} RK4 substeps)", added="both"))
-    _print_last(rows)
+def _show_floor(fl, seconds):
+    print(f"predicted floor (exact model): mean max|e| {fl.final_error:.3g}, 95 % "
+          f"{fl.final_error_95:.3g}, RMS {fl.rms:.3g}, radius {fl.spectral_radius:.6g} "
+          f"({seconds:.0f} s)", flush=True)
+
+
+def _study(a, loop, model):
+    """The rows of ``a.what`` (soro_spt.analysis.noise_delay), each printed when done."""
+    from soro_spt import analysis
+
+    def show(row):
+        _print_last([row])
+
+    if a.what == "table":
+        return analysis.noise_delay_table(loop, model, progress=show)
+    if a.what == "growth":
+        return analysis.noise_delay_growth(loop, model, seed=a.noise_seed, eps=GROWTH_EPS,
+                                           progress=show)
+    if a.what == "floor":
+        return analysis.noise_delay_floor(loop, model, predict=a.predict, progress=show)
+    groups = ("nominal",) if a.quick else ("nominal", "singles", "corners")
+    rows, seconds = analysis.noise_delay_box(loop, BOX, groups, predict=a.predict,
+                                             progress=show, predicted=_show_floor)
+    print(f"{len(rows)} members in {seconds:.0f} s ({rows[0]['substeps']} RK4 substeps)",
+          flush=True)
     return rows
-
-
-def growth(loop, model):
-    """Out-of-plane perturbations through the transient, no noise."""
-    import jax
-
-    import soro_spt
-    from soro_spt.analysis import peak_strain
-
-    raw = loop.regulator(model)
-    rest = soro_spt.rest_strain(loop.arm)
-    direction = jax.random.normal(jax.random.key(loop.a.noise_seed), rest.shape, rest.dtype)
-    rows = []
-    for delay in (0.0, loop.a.delay):
-        for eps in (0.0,) + GROWTH_EPS:
-            sol = loop.simulate(raw, model, delay=delay, q0=rest + eps * direction)
-            peak, when = peak_strain(sol, (0, 1))  # kappa_x, kappa_y
-            rows.append(dict(loop.row(sol, delay=delay, eps=eps),
-                             peak_out_of_plane=records.clean(peak), peak_out_of_plane_time=when))
-            _print_last(rows)
-    return rows
-
-
-def floor(loop, model):
-    """The noise floor at the target: measured (raw, estimated) and, with --predict,
-    the linearisation's."""
-    from soro_spt.analysis import restarted, stationary_error
-
-    d = loop.a.delay
-    raw = loop.regulator(model)
-    settled = loop.simulate(raw, model, delay=d)
-    q0, qd0 = settled.q[-1], settled.qd[-1]
-    inner = restarted(settled.held, float(settled.ts[-1]))
-    est = loop.estimated(model)
-    rows = []
-    for law, ctrl, held in (("raw", raw, inner),
-                            ("estimated", est, est.taking_over(inner, q0, qd0))):
-        sol = loop.simulate(ctrl, model, delay=d, noise=loop.noise(), q0=q0, qd0=qd0,
-                            held0=held)
-        after = stationary_error(sol, loop.ref, min(5.0, loop.a.t1 / 2))
-        rows.append(dict(loop.row(sol, law=law, start="target"), **records.clean(after)))
-        if loop.a.predict:
-            fl = loop.predicted(ctrl, model)
-            rows[-1].update(predicted_floor=fl.final_error, predicted_floor_95=fl.final_error_95,
-                            predicted_rms=fl.rms, spectral_radius=fl.spectral_radius)
-        _print_last(rows)
-    return rows
-
-
-def box(loop, groups):
-    """The estimated law on the box's members (one compiled program, run per member)."""
-    from soro_spt.analysis import box_members, model_arm, model_error_run, run_members
-    from soro_spt.control import Estimated
-
-    members = box_members(BOX, groups)
-    # RK4 steps that resolve the stiffest member's model (a traced model cannot say)
-    substeps = max(Estimated.substeps_for(model_arm(loop.cfg["pieces"], e), loop.ref,
-                                          loop.cfg["h_fast"]) for _, e in members)
-    floor = loop.a.floor
-    if loop.a.predict:  # the estimated loop's floor on the exact model, for every member
-        exact = model_arm(loop.cfg["pieces"], {})
-        t0 = time.perf_counter()
-        fl = loop.predicted(loop.estimated(exact, substeps), exact)
-        floor = fl.final_error
-        print(f"predicted floor (exact model): mean max|e| {floor:.3g}, 95 % "
-              f"{fl.final_error_95:.3g}, RMS {fl.rms:.3g}, radius {fl.spectral_radius:.6g} "
-              f"({time.perf_counter() - t0:.0f} s)", flush=True)
-
-    def member(errors):
-        out = model_error_run(loop.arm, loop.ref, loop.cfg["pieces"], errors,
-                              lambda m: loop.estimated(m, substeps), t1=loop.a.t1, floor=floor,
-                              noise=loop.noise(), delay=loop.a.delay,
-                              **{k: v for k, v in loop.run_kw.items() if k != "throw"})
-        return {k: out[k] for k in ("status", "final_error", "settling_time", "peak_error",
-                                    "peak_torque", "failure_time")}
-
-    t0 = time.perf_counter()
-    rows = run_members(member, members, progress=lambda r: _print_last([r]))
-    print(f"{len(members)} members in {time.perf_counter() - t0:.0f} s "
-          f"({substeps} RK4 substeps)", flush=True)
-    return [dict(r, substeps=substeps, floor=floor) for r in rows]
 
 
 COLUMNS = [("law", "law"), ("added", "added"), ("member", "member"), ("delay", "delay"),
@@ -293,17 +179,13 @@ def _main(argv):
     from soro_spt.control import registry
 
     registry.check_gains("robust", a.gains)
-    loop = Loop(a, cfg, estimator)
+    loop = _loop(a, cfg, estimator)
     model = model_arm(cfg["pieces"], member)
     print(f"experiment {a.experiment}, robust regulator (ramp {a.ramp:g} s, gains {a.gains or 'default'}) "
           f"on model errors {member}, "
           f"noise {a.noise}, delay {a.delay:g} s, {a.t1:g} s; estimator {estimator}",
           flush=True)
-    if a.what == "box":
-        groups = ("nominal",) if a.quick else ("nominal", "singles", "corners")
-        rows = box(loop, groups)
-    else:
-        rows = {"table": table, "growth": growth, "floor": floor}[a.what](loop, model)
+    rows = _study(a, loop, model)
     used = [(k, h) for k, h in COLUMNS if any(k in r for r in rows)]
     print(cli.table(rows, used))
     if a.what == "box":

@@ -1,7 +1,8 @@
 """Analyses of closed-loop runs: the sampled loop linearised at its equilibrium (with a
 measurement delay, and its noise floor under white measurement noise), runs continued
-until they settle, the measures every experiment reports, model-error boxes, and a
-check of a cost's derivatives against central differences.
+until they settle, the measures every experiment reports, model-error boxes, a
+check of a cost's derivatives against central differences, and the studies of noise and
+delay together.
 
 Above :mod:`soro_spt.simulate` and :mod:`soro_spt.measures`, below the programs
 (``experiments/``): what a program computes besides parsing and printing lives here.
@@ -56,6 +57,13 @@ from .model_error import (
     summarise_members,
 )
 from .runs import join, restarted, simulate_until
+from .noise_delay import (
+    NoiseDelayLoop,
+    noise_delay_box,
+    noise_delay_floor,
+    noise_delay_growth,
+    noise_delay_table,
+)
 
 __all__ = [
     "ACTUATED_BOX",
@@ -114,4 +122,9 @@ __all__ = [
     "simulate_until",
     "join",
     "restarted",
+    "NoiseDelayLoop",
+    "noise_delay_table",
+    "noise_delay_growth",
+    "noise_delay_floor",
+    "noise_delay_box",
 ]
