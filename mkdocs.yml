@@ -96,4 +96,5 @@ nav:
       - notebook/2026-12-20-test-suite.md
       - notebook/2026-12-21-stiff-gradient.md
       - notebook/2026-12-21-suite-memory.md
+      - notebook/2026-12-25-noise-delay-box.md
       - notebook/2026-12-21-tendon-arm.md

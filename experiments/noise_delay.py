@@ -19,7 +19,7 @@ load +8 %), measurement noise ``--noise Q_STD,QD_STD`` (default 1e-4,1e-3, seed
   regulator with its estimator (soro_spt.control.Estimated) with both.
 - ``growth``: no noise; the straight rod plus ``eps`` times a seeded Gaussian in every
   strain (``eps`` = 1e-8, 1e-4), with and without the delay: the largest out-of-plane
-  strain (|kappa_x|, |kappa_y|: zero by symmetry in the unperturbed run) and the status.
+  strain (|kappa_x|, |kappa_y|: zero by symmetry in the unperturbed run, up to round-off) and the status.
 - ``floor``: from the target (the settled state of a noise-free delayed run), the
   noisy run's mean and largest ``max_i |q_i - q^d_i|`` after 5 s, raw and estimated;
   ``--predict``: also soro_spt.analysis.noise_floor (the linearised period map with

@@ -148,7 +148,7 @@ def noise_delay_growth(loop: NoiseDelayLoop, model, *, seed: int, eps=(1e-8, 1e-
     """No noise; from the rest strain plus ``eps`` (0 first) times a Gaussian seeded
     ``seed`` in every strain, without and with the delay: each run's row with the
     largest ``|q|`` of ``components`` (default ``kappa_x, kappa_y``, out of the plane of
-    a planar loop: zero by symmetry unperturbed) ``peak_out_of_plane`` and its time."""
+    a planar loop: zero by symmetry unperturbed, up to round-off) ``peak_out_of_plane`` and its time."""
     raw = loop.regulator(model)
     rest = rest_strain(loop.arm)
     direction = jax.random.normal(jax.random.key(seed), rest.shape, rest.dtype)
