@@ -139,19 +139,6 @@ def run(cfg, plants=PLANTS, hold="acceleration", model=None, controller="spt", *
     return arm, ctrl, ref, out
 
 
-def deviation(results, slow_every):
-    """Decomposed vs full plant: max strain deviation overall, at slow samples, at the end."""
-    import numpy as np
-
-    qf, qd = (np.asarray(results[p][0].q) for p in ("full", "decomposed"))
-    # Between slow samples the decomposed scheme holds the slow state frozen; at the
-    # slow-period boundaries both plants are on the same footing.
-    edges = np.arange(0, qf.shape[0], slow_every)
-    return dict(max_abs_strain_deviation=float(np.abs(qf - qd).max()),
-                max_abs_deviation_at_slow_samples=float(np.abs(qf[edges] - qd[edges]).max()),
-                final_deviation=float(np.abs(qf[-1] - qd[-1]).max()))
-
-
 COLUMNS = [("plant", "plant"), ("outcome", "status"), ("settling_time", "settling (s)"),
            ("final_error", "final error"), ("peak_torque", "peak |u|"),
            ("integrator_steps", "steps"), ("compile_time", "compile (s)"),
@@ -229,7 +216,9 @@ def _main(argv, name, config, quick, doc, quick_cost):
     print(cli.table([dict(r, outcome=outcome(r)) for r in rows], COLUMNS))
     extra = {}
     if "full" in results and "decomposed" in results:
-        dev = deviation(results, cfg["slow_every"])
+        from soro_spt.analysis import plant_deviation
+
+        dev = plant_deviation(results["full"][0], results["decomposed"][0], cfg["slow_every"])
         extra["decomposed_vs_full"] = dev
         print(f"decomposed vs full plant: max |q_dec - q_full| = "
               f"{cli.fmt(dev['max_abs_strain_deviation'])} (at slow samples "

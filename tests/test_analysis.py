@@ -55,6 +55,22 @@ def test_metrics_of_a_constructed_run():
     assert np.isnan(float(failed["settling_time"])) and np.isnan(float(failed["final_error"]))
 
 
+def test_plant_deviation_of_constructed_runs():
+    ts, q = _decaying(3.0)
+    other = q.copy()
+    other[3, 3] += 0.25   # off between slow samples (slow_every 2: samples 0, 2, 4, ...)
+    other[4, 1] -= 0.1    # off at a slow sample
+    other[-1, 0] += 0.05  # off at the end
+    d = analysis.plant_deviation(_solution(ts, q), _solution(ts, other), 2)
+    assert d["max_abs_strain_deviation"] == pytest.approx(0.25)
+    assert d["max_abs_deviation_at_slow_samples"] == pytest.approx(0.1)
+    assert d["final_deviation"] == pytest.approx(0.05)
+    with pytest.raises(ValueError, match="plant_deviation: the runs must share their time grid"):
+        analysis.plant_deviation(_solution(ts, q), _solution(ts[:-1], q[:-1]), 2)
+    with pytest.raises(ValueError, match="slow_every must be an integer >= 1, got 0"):
+        analysis.plant_deviation(_solution(ts, q), _solution(ts, q), 0)
+
+
 def test_run_row_and_time_to():
     ts, q = _decaying(3.0)
     steps = np.where(ts[:-1] < 3.0, 4, 0)  # all the work before settling

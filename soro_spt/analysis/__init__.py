@@ -36,6 +36,7 @@ from .metrics import (
     metrics,
     peak_strain,
     peak_torque,
+    plant_deviation,
     run_row,
     settling_time,
     stationary_error,

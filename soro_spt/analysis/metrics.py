@@ -19,7 +19,7 @@ from ..simulate import STATUS_MESSAGES
 
 __all__ = ["SETTLING_BAND", "SETTLING_MIN_DWELL", "SETTLING_FLOOR_FACTOR", "settling_time",
            "peak_torque", "metrics", "run_row", "evaluation_weights", "time_to", "wall_to",
-           "steps_to", "stationary_error", "peak_strain"]
+           "steps_to", "stationary_error", "peak_strain", "plant_deviation"]
 
 #: The settling rule of every experiment: inside ``SETTLING_BAND`` times the initial
 #: error until the end of the run, and for at least ``SETTLING_MIN_DWELL`` seconds
@@ -252,3 +252,28 @@ def run_row(sol, reference, compile_time=None, run_time=None, *, band: float = S
         eps = np.asarray(eps)
         row["eps_range"] = [float(eps.min()), float(eps.max())]
     return row
+
+
+def plant_deviation(full, decomposed, slow_every: int) -> dict:
+    """How far the decomposed plant's run is from the full plant's (the same controller,
+    reference and schedule): the largest strain difference over the run, at the slow
+    samples (where both plants start a slow period on the same footing; in between the
+    decomposed scheme holds the slow state frozen) and at the end.
+
+    **Arguments:** ``full``, ``decomposed``: concrete :class:`~soro_spt.Solution`\ s on
+    the same time grid; ``slow_every``: fast periods per slow period.
+
+    **Returns:** ``max_abs_strain_deviation``, ``max_abs_deviation_at_slow_samples``,
+    ``final_deviation`` (floats, strain units).
+    """
+    qf, qd = np.asarray(full.q), np.asarray(decomposed.q)
+    if qf.shape != qd.shape:
+        raise ValueError(f"plant_deviation: the runs must share their time grid, got q of "
+                         f"shapes {qf.shape} and {qd.shape}")
+    if not (isinstance(slow_every, int) and slow_every >= 1):
+        raise ValueError(f"plant_deviation: slow_every must be an integer >= 1, got "
+                         f"{slow_every!r}")
+    edges = np.arange(0, qf.shape[0], slow_every)
+    return dict(max_abs_strain_deviation=float(np.abs(qf - qd).max()),
+                max_abs_deviation_at_slow_samples=float(np.abs(qf[edges] - qd[edges]).max()),
+                final_deviation=float(np.abs(qf[-1] - qd[-1]).max()))
