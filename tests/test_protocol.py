@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import helpers
+from soro_spt.control import LinearFeedback
 from soro_spt.terms import ModelTerms
 
 FULL = helpers.full_force_controllers()
@@ -141,3 +142,16 @@ def test_a_slow_layer_must_be_declared():
         class Forgetful(Controller):
             def sample_slow(self, terms, t, q, qd, ref, held):
                 return held
+
+
+@pytest.mark.parametrize("name", [n for n, c in FULL.items() if isinstance(c, LinearFeedback)])
+def test_the_declared_linear_feedback_is_the_laws_rate_feedback(name):
+    """``LinearFeedback.feedback_gains``, what the stiff solver treats implicitly, is the
+    law's own: ``Kqd = -du/dqd`` of its torque at the state (its ``Kq`` also holds the
+    compensation's slope, so only the rate part is an identity)."""
+    ctrl = FULL[name]
+    arm, _, held, _ = _samples(ctrl, False)
+    q, qd = helpers.random_state(arm, 1.0, 3)
+    _, Kqd = ctrl.feedback_gains(ModelTerms(arm, q, qd))
+    dudqd = jax.jacfwd(lambda v: ctrl.torque(ModelTerms(arm, q, v), q, v, held[-1]))(qd)
+    np.testing.assert_allclose(np.asarray(dudqd), -np.asarray(Kqd), rtol=1e-9, atol=1e-9)

@@ -43,6 +43,7 @@ from .estimated import Estimated as Estimated
 from .pd import PDController as PDController
 from .pd import gravity_and_tip as gravity_and_tip
 from .protocol import Controller as Controller
+from .protocol import LinearFeedback as LinearFeedback
 from .references import SetPoint as SetPoint
 from .robust import RobustHeld as RobustHeld
 from .robust import RobustStrainRegulator as RobustStrainRegulator

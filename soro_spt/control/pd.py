@@ -16,7 +16,7 @@ import jax.numpy as jnp
 from ..arm import Arm, as_float_array, rest_strain
 from ..terms import ModelTerms
 from .gains import apply_gain, check_gain, check_gain_dim, quadratic
-from .protocol import Controller
+from .protocol import LinearFeedback
 from .references import tracking_errors
 
 __all__ = ["PDController", "gravity_and_tip"]
@@ -27,7 +27,7 @@ def gravity_and_tip(arm: Arm, q):
     return ModelTerms(arm, q, None).gravity_and_tip()
 
 
-class PDController(Controller):
+class PDController(LinearFeedback):
     r"""Single-layer PD with compensation (module docstring). Gains: scalar, ``(6N,)``
     or ``(6N, 6N)``, SPD. It holds the sampled reference ``(q^d, qd^d)``; the law is
     re-formed at the current state between samples (``hold="acceleration"``) or held

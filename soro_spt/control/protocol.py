@@ -53,7 +53,7 @@ from typing import ClassVar
 import equinox as eqx
 
 
-__all__ = ["Controller"]
+__all__ = ["Controller", "LinearFeedback"]
 
 
 class Controller(eqx.Module):
@@ -116,15 +116,19 @@ class Controller(eqx.Module):
         """Scalars recorded at every sample (e.g. Lyapunov functions)."""
         return {}
 
-    def feedback_gains(self, terms):
-        """``(Kq, Kqd)`` (6N, 6N) or ``None``: the linear state feedback inside
-        :meth:`torque`, ``u = -Kq q - Kqd qd + (the rest)``, at the state of ``terms``.
-        Only a hint for the stiff solver (:class:`soro_spt.ViscoelasticSplit` treats
-        ``-M^{-1} (Kq q + Kqd qd)`` implicitly with the arm's own ``K``, ``Y``); ``None``
-        (default): no stiff feedback."""
-        return None
-
     def coupling(self, held):
         """``(qdd_s, qdd_f)``: held accelerations each subsystem assumes for the other."""
         raise NotImplementedError(f"{type(self).__name__} has no fast/slow coupling")
 
+
+class LinearFeedback(Controller):
+    """A controller whose law holds a linear state feedback that the stiff solver may
+    treat implicitly (:class:`soro_spt.ViscoelasticSplit`), apart from the sampled
+    protocol above: only the solver reads it."""
+
+    @abc.abstractmethod
+    def feedback_gains(self, terms):
+        """``(Kq, Kqd)`` (6N, 6N) or ``None``: the linear state feedback inside
+        :meth:`torque`, ``u = -Kq q - Kqd qd + (the rest)``, at the state of ``terms``
+        (the solver treats ``-M^{-1} (Kq q + Kqd qd)`` implicitly with the arm's own
+        ``K``, ``Y``); ``None``: none at this state."""

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..arm import as_float_array, concrete
 from ..terms import ModelTerms
-from .protocol import Controller
+from .protocol import Controller, LinearFeedback
 
 __all__ = ["Reader", "ReadingHeld", "delay_periods", "check_noise_levels"]
 
@@ -84,7 +84,7 @@ class ReadingHeld(eqx.Module):
         return self if shift is None else dataclasses.replace(self, inner=shift(t1))
 
 
-class Reader(Controller):
+class Reader(LinearFeedback):
     """A controller around ``inner`` that passes it another state than the one sampled.
 
     Subclasses say what the inner controller reads (:meth:`read`) from the sampled
@@ -168,7 +168,9 @@ class Reader(Controller):
         return self.inner.torque(terms, q, qd, held.inner)
 
     def feedback_gains(self, terms):
-        return self.inner.feedback_gains(terms)
+        if isinstance(self.inner, LinearFeedback):
+            return self.inner.feedback_gains(terms)
+        return None
 
     def diagnostics(self, terms, q, qd, ref, held) -> dict:
         return self.inner.diagnostics(self.terms_at(terms, held.q, held.qd), held.q, held.qd,

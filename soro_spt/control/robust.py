@@ -33,7 +33,7 @@ from ..arm import Arm, as_float_array, rest_strain
 from ..partition import Partition, merge, split
 from ..terms import ModelTerms
 from .gains import apply_gain, check_gain, check_gain_dim
-from .protocol import Controller
+from .protocol import LinearFeedback
 from .references import tracking_errors
 from .shaping import check_design, shaping_terms
 
@@ -71,7 +71,7 @@ class RobustHeld(eqx.Module):
         return eqx.tree_at(lambda h: (h.t_f, h.t_s), self, (self.t_f - t1, self.t_s - t1))
 
 
-class RobustStrainRegulator(Controller):
+class RobustStrainRegulator(LinearFeedback):
     r"""Two-rate PD+ with integral action (module docstring; docs/controllers.md).
 
     **Arguments:**

@@ -14,7 +14,7 @@ so :class:`ViscoelasticSplit` integrates each period as an IMEX problem
 
 ``M_k = M(q_k)`` at the start of the period (one mass matrix and one Cholesky
 factorisation per period) and ``Kq``, ``Kqd`` the controller's own linear feedback
-when its law acts between samples (:meth:`Controller.feedback_gains`: PD's ``Kp``,
+when its law acts between samples (:meth:`LinearFeedback.feedback_gains`: PD's ``Kp``,
 ``Kd``; zero for a torque held over the period). Constant terms do not matter: the
 split only moves the stiff linear part from the explicit to the implicit side.
 ``f_I`` is linear with a constant Jacobian, so the Newton iterations of the implicit
@@ -37,6 +37,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import optimistix as optx
 
+from ..control.protocol import LinearFeedback
 from ..dynamics import solve_mass
 from ..terms import ModelTerms
 from ._stability import StabilityCap, real_stability_limit
@@ -118,7 +119,8 @@ class ViscoelasticSplit(eqx.Module):
         if "controller" in args:  # the law is re-formed at the state: its feedback acts
             model = args["model"]
             terms = plant if model is None else ModelTerms(model, *y)
-            gains = args["controller"].feedback_gains(terms)
+            ctrl = args["controller"]
+            gains = ctrl.feedback_gains(terms) if isinstance(ctrl, LinearFeedback) else None
         if gains is not None:
             Kq, Kqd = Kq + gains[0], Kqd + gains[1]
         M = plant.mass_matrix()
