@@ -33,6 +33,7 @@ from .metrics import (
     SETTLING_MIN_DWELL,
     SETTLING_FLOOR_FACTOR,
     evaluation_weights,
+    finite_or_none,
     metrics,
     peak_strain,
     peak_torque,

@@ -19,7 +19,8 @@ from ..simulate import STATUS_MESSAGES
 
 __all__ = ["SETTLING_BAND", "SETTLING_MIN_DWELL", "SETTLING_FLOOR_FACTOR", "settling_time",
            "peak_torque", "metrics", "run_row", "evaluation_weights", "time_to", "wall_to",
-           "steps_to", "stationary_error", "peak_strain", "plant_deviation"]
+           "steps_to", "stationary_error", "peak_strain", "plant_deviation",
+           "finite_or_none"]
 
 #: The settling rule of every experiment: inside ``SETTLING_BAND`` times the initial
 #: error until the end of the run, and for at least ``SETTLING_MIN_DWELL`` seconds
@@ -212,7 +213,8 @@ def steps_to(sol, t) -> int:
     return int(steps[np.asarray(sol.ts)[:-1] < t - 1e-9].sum())
 
 
-def _number(x):
+def finite_or_none(x):
+    """``float(x)``, or ``None`` when it is not finite (a row's "never" / "failed")."""
     v = float(x)
     return v if np.isfinite(v) else None
 
@@ -233,18 +235,18 @@ def run_row(sol, reference, compile_time=None, run_time=None, *, band: float = S
     _check_solution(sol, "run_row")
     m = metrics(sol, reference, band, min_dwell) if measured is None else measured
     status = int(sol.status)
-    settle = _number(m["settling_time"])
+    settle = finite_or_none(m["settling_time"])
     steps = np.asarray(sol.num_steps)
     row = dict(labels)
     row.update(status=status, status_message=STATUS_MESSAGES.get(status, "unknown"),
-               settling_time=settle, final_error=_number(m["final_error"]),
-               peak_torque=_number(m["peak_torque"]), horizon=float(sol.ts[-1]),
+               settling_time=settle, final_error=finite_or_none(m["final_error"]),
+               peak_torque=finite_or_none(m["peak_torque"]), horizon=float(sol.ts[-1]),
                periods=int(steps.size), integrator_steps=int(steps.sum()),
                max_steps_per_period=int(steps.max()), compile_time=compile_time,
                run_time=run_time,
                wall_time=time_to(sol, settle, run_time) if run_time is not None else None)
     if status != 0:
-        row["failure_time"] = _number(sol.failure_time)
+        row["failure_time"] = finite_or_none(sol.failure_time)
     if getattr(sol, "num_slow_steps", None) is not None:
         row["slow_integrator_steps"] = int(np.asarray(sol.num_slow_steps).sum())
     eps = getattr(sol, "records", {}).get("eps") if hasattr(sol, "records") else None

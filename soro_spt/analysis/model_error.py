@@ -15,7 +15,7 @@ import numpy as np
 from .. import measures
 from ..arm import paper_arm
 from ..simulate import simulate
-from .metrics import metrics
+from .metrics import finite_or_none, metrics
 
 __all__ = ["ERROR_PARAMETERS", "EXACT_AND_CORNERS", "model_arm", "box_members", "box_corners",
            "error_axis", "error_sweeps", "model_error_run", "run_members",
@@ -199,7 +199,7 @@ def run_members(run_member, members, *, progress=None) -> list[dict]:
         row = dict(member=name, errors=dict(errors))
         for k, v in out.items():
             v = np.asarray(v).item()
-            row[k] = int(v) if k == "status" else (v if np.isfinite(v) else None)
+            row[k] = int(v) if k == "status" else finite_or_none(v)
         rows.append(row)
         if progress is not None:
             progress(row)

@@ -23,7 +23,7 @@ from .. import measures
 from ..arm import rest_strain
 from ..control import Estimated
 from ..simulate import Noise, simulate
-from .metrics import metrics, peak_strain, run_row, stationary_error
+from .metrics import finite_or_none, metrics, peak_strain, run_row, stationary_error
 from .model_error import box_members, model_arm, model_error_run, run_members
 from .noise import noise_floor
 from .runs import restarted
@@ -40,8 +40,7 @@ def _clean(x):
     """A float, ``None`` where it is not finite (of each value, for a dict)."""
     if isinstance(x, dict):
         return {k: _clean(v) for k, v in x.items()}
-    v = float(x)
-    return v if np.isfinite(v) else None
+    return finite_or_none(x)
 
 
 class NoiseDelayLoop:
