@@ -49,12 +49,17 @@ def advance(field, y, t0, h, args, dt0, frozen, cfg: Settings, f0=None, probe=No
 
     ``f0``: ``field(t0, y, args)`` if the caller has it already (only for a solver whose
     :meth:`~soro_spt.simulate._stiff.Unsplit.takes_first_stage`): the solver starts from
-    it instead of evaluating it again. ``probe``: the power iteration's vector of
+    it instead of evaluating it again; not with ``differentiation="reverse"``, where it is
+    evaluated again: diffrax's online checkpointing recomputes steps, and with a handed
+    first stage its derivative was 4e-9 off ``expm(A h)`` on tests/test_integrate.py's
+    field against 2.5e-10 (the forward mode's, and storing every step) without it. ``probe``: the power iteration's vector of
     ``cfg.stability_cap`` (``None`` where there is no cap), ``first`` whether this is
     the run's first period. Returns ``(y1, steps, accepted, code, probe')``; on failure
     ``y1`` is the input ``y``.
     """
     t1 = t0 + jnp.where(frozen, 0.0, h)
+    if cfg.differentiation == "reverse":
+        f0 = None
     terms, args = cfg.solver.terms(field, y, args)
     dtmax = None
     if probe is not None:
