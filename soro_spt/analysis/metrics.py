@@ -262,7 +262,7 @@ def plant_deviation(full, decomposed, slow_every: int) -> dict:
     samples (where both plants start a slow period on the same footing; in between the
     decomposed scheme holds the slow state frozen) and at the end.
 
-    **Arguments:** ``full``, ``decomposed``: concrete :class:`~soro_spt.Solution`\ s on
+    **Arguments:** ``full``, ``decomposed``: concrete :class:`~soro_spt.Solution` runs on
     the same time grid; ``slow_every``: fast periods per slow period.
 
     **Returns:** ``max_abs_strain_deviation``, ``max_abs_deviation_at_slow_samples``,
