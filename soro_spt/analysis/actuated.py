@@ -271,16 +271,20 @@ def actuated_controllers(arm, actuation, names, targets, *, partition=None, h_fa
       regulator): a function of the target, the law designed there on ``model``.
     """
     design_arm = arm if model is None else model
+    own = actuator_controllers(arm, actuation)
     out = {}
     for name in names:
         if name == "lqr":
             out[name] = [ActuatorLQR.design(design_arm, model_actuation or actuation, q_t,
                                             h_fast, rho=rho) for q_t in targets]
-        elif name in ("pid", "energy"):
-            out[name] = actuator_controllers(arm, actuation)[name]
-        elif registry.entry(name) and partition is None:  # (entry: ValueError if unknown)
+            continue
+        if name in own:
+            out[name] = own[name]
+            continue
+        entry = registry.entry(name)  # ValueError naming the laws for an unknown name
+        if partition is None:
             raise ValueError(f"actuated_controllers: the {name} controller needs partition=")
-        elif registry.entry(name).designs_on_model:
+        if entry.designs_on_model:
             def make(q_t, name=name):
                 return Allocated(registry.make(name, partition, set_point=SetPoint(q_t),
                                                model=design_arm, defaults=defaults))
