@@ -80,7 +80,7 @@ nav:
       - Analysis: api/analysis.md
       - Gain tuning: api/tune.md
       - Sweeps: api/sweep.md
-      - Reference oracles: api/reference.md
+      - Reference oracles: api/oracles.md
       - Plotting: api/plotting.md
       - SE(3), quadrature: api/lie.md
   - Notebook:

@@ -24,10 +24,7 @@ import os
 import sys
 import tempfile
 
-__all__ = ["SCHEMA", "UNITS", "SETTLING_BAND", "SETTLING_MIN_DWELL", "SETTLING_FLOOR_FACTOR",
-           "clean", "write_json",
-           "command_line", "dump_json", "settling_time", "peak_torque", "metrics", "run_row",
-           "evaluation_weights", "time_to"]
+__all__ = ["SCHEMA", "UNITS", "clean", "write_json", "command_line", "dump_json"]
 
 SCHEMA = 1
 
@@ -114,6 +111,7 @@ def dump_json(path, payload):
 
 _FROM_ANALYSIS = ("SETTLING_BAND", "SETTLING_MIN_DWELL", "SETTLING_FLOOR_FACTOR", "settling_time",
                   "peak_torque", "metrics", "run_row", "evaluation_weights", "time_to")
+__all__ += list(_FROM_ANALYSIS)  # resolved by __getattr__ below
 
 
 def __getattr__(name):

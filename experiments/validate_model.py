@@ -12,7 +12,7 @@ Prints and (with ``--json``) saves:
    equilibrium with random rates.
 2. **The paper's discretisation claim.** Trapezoid rules with 13 and 41 points
    per piece (the paper's SPT and PD grids) against converged Gauss-Legendre,
-   with the independent oracle of :mod:`soro_spt.reference.lagrangian`.
+   with the independent oracle of :mod:`soro_spt.oracles.lagrangian`.
 3. **Small-load cantilever.** ``dcm``-preset material, gravity off, total
    length 2 m in N = 1, 2, 4, 8, 16 equal pieces, tip load 1 mN along base +y:
    static tip deflection against Timoshenko ``F L^3/(3 E J) + F L/(G A)``,
@@ -26,10 +26,10 @@ Prints and (with ``--json``) saves:
 5. **Large deflection.** The same cantilevers under a 10 N tip load
    (``F L^2 / (E J) = 4.63``, tip rotation 68 deg), N = 1, 2, 4, 8, 16:
    :func:`soro_spt.equilibrium` against the Reissner elastica
-   (:mod:`soro_spt.reference.elastica`), tip-position and tip-rotation errors
+   (:mod:`soro_spt.oracles.elastica`), tip-position and tip-rotation errors
    and their observed orders in N.
 
-The studies are :mod:`soro_spt.reference.validation`'s. All their programs
+The studies are :mod:`soro_spt.oracles.validation`'s. All their programs
 (``validation.programs``) are compiled first, on one thread per CPU core (one
 ``compiling ...`` line), then the sections run under a progress bar;
 compilation is most of the cost. ``--quick``: K = 6 against 16 at one bend
@@ -73,7 +73,7 @@ def _print_claim(claim):
 
 
 def _reference_points():
-    from soro_spt.reference import validation
+    from soro_spt.oracles import validation
 
     return validation.REFERENCE_POINTS
 
@@ -137,7 +137,7 @@ def _main(argv):
     args = ap.parse_args(argv)
     cli.check_writable(json_path=args.json)
     runtime.start_jax(args)
-    from soro_spt.reference import validation
+    from soro_spt.oracles import validation
 
     quick = args.quick
     cfg = configuration(quick)

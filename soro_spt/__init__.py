@@ -48,6 +48,8 @@ from .simulate import Noise as Noise
 from .simulate import SimulationError as SimulationError
 from .simulate import Solution as Solution
 from .simulate import raise_if_failed as raise_if_failed
+from .simulate import STATUS_MESSAGES as STATUS_MESSAGES
+from .simulate import Status as Status
 from .simulate import simulate as simulate
 from .simulate import simulate_pd as simulate_pd
 from .simulate import simulate_spt as simulate_spt

@@ -26,7 +26,7 @@ Two implementations that must agree (the tests check it):
     ``M_jj = S_j^T Ic_j S_j + sum_x w b^T Ma b``. The per-point sums are formed
     in the piece's own frame and moved to the base frame once per piece.
 
-- the *matrix form* (:func:`soro_spt.reference.matrix_form.dynamics_terms`): the
+- the *matrix form* (:func:`soro_spt.oracles.matrix_form.dynamics_terms`): the
   integrals with full body Jacobians, O(N^3 K), kept apart as the reference.
 """
 

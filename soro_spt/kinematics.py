@@ -17,7 +17,7 @@ in the body frame of each point with the closed-form 3x3 blocks of
 ``lie.exp_tangent_blocks`` in the layout of :mod:`soro_spt.pointwise`
 (docs/performance.md), and what is built on it (:func:`tip_pose`, :func:`backbone`).
 The matrix-valued kinematics (full spatial Jacobians) is the reference
-implementation in :mod:`soro_spt.reference.matrix_form`.
+implementation in :mod:`soro_spt.oracles.matrix_form`.
 """
 
 from __future__ import annotations

@@ -26,8 +26,8 @@ def setup():
 
 def random_state(arm, bend=1.0, seed=0):
     """``(q, qd)``: every piece bent by ``bend`` rad about a random axis, 10 % shear and
-    stretch, random rates (:func:`soro_spt.reference.cases.bent_state`)."""
-    from soro_spt.reference.cases import bent_state
+    stretch, random rates (:func:`soro_spt.oracles.cases.bent_state`)."""
+    from soro_spt.oracles.cases import bent_state
 
     return bent_state(arm, bend, seed)
 

@@ -261,9 +261,9 @@ def test_controllers_and_actuation_must_fit():
 def test_tendon_statics_converge_to_the_continuum_rod():
     """With weight, tip load and a tendon ending mid-arm, the PCS equilibrium's tip
     converges at O(1/N^2) to the continuum Cosserat rod with tendons
-    (:mod:`soro_spt.reference.tendon_rod`)."""
-    from soro_spt.reference.tendon_rod import Tendon as RodTendon
-    from soro_spt.reference.tendon_rod import tendon_rod_statics
+    (:mod:`soro_spt.oracles.tendon_rod`)."""
+    from soro_spt.oracles.tendon_rod import Tendon as RodTendon
+    from soro_spt.oracles.tendon_rod import tendon_rod_statics
 
     offset, tension = np.array([0.06, 0.03]), 30.0
     rod = tendon_rod_statics(ss.paper_arm(2), [RodTendon(offset, 0, tension)])

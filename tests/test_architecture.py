@@ -18,7 +18,7 @@ LAYERS = {
     "soro_spt.dynamics": 3, "soro_spt.articulated": 3, "soro_spt.forward_inverse": 3.2,
     "soro_spt.terms": 3.5,
     "soro_spt.loads": 3.4,
-    "soro_spt.reference": 3.5, "soro_spt.statics": 3.5, "soro_spt.energies": 3.5,
+    "soro_spt.oracles": 3.5, "soro_spt.statics": 3.5, "soro_spt.energies": 3.5,
     "soro_spt.actuation": 3.7,
     "soro_spt.control": 4,
     "soro_spt.simulate": 5,
@@ -156,7 +156,7 @@ def test_no_private_attribute_of_another_module_is_used():
 #: Known to be over the limit (none today; name a module here only with the reason).
 #: One concept, longer than the rest: the continuum tendon rod (an independent
 #: reference model, its shooting, Newton and sampling together).
-OVER_LIMIT: set[str] = {"soro_spt/reference/tendon_rod.py"}
+OVER_LIMIT: set[str] = {"soro_spt/oracles/tendon_rod.py"}
 
 
 def test_library_modules_stay_small():

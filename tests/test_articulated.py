@@ -11,8 +11,8 @@ import pytest
 import soro_spt as ss
 from soro_spt import articulated
 from soro_spt.dynamics import solve_mass
-from soro_spt.reference import dynamics_terms
-from soro_spt.reference.cases import bent_state
+from soro_spt.oracles import dynamics_terms
+from soro_spt.oracles.cases import bent_state
 
 EPS = np.finfo(np.float64).eps
 BENDS = (0.0, 1e-7, 0.5, 1.5, 2.5, 3.0)  # rad per piece; >= 2 puts points on the closed-form branch

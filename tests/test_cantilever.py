@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import pytest
 
 import soro_spt as ss
-from soro_spt.reference.cases import cantilever_arm, pcs_prediction, timoshenko
+from soro_spt.oracles.cases import cantilever_arm, pcs_prediction, timoshenko
 
 
 @eqx.filter_jit

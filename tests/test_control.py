@@ -22,7 +22,7 @@ from soro_spt.control import (
     gravity_and_tip,
 )
 from soro_spt.dynamics import solve_mass
-from soro_spt.reference import dynamics_terms
+from soro_spt.oracles import dynamics_terms
 from soro_spt.partition import Partition, blocks, merge, split
 
 KEY = jax.random.PRNGKey(3)

@@ -17,7 +17,7 @@ from soro_spt.control import (
     backstepping_acceleration,
 )
 from soro_spt.partition import Partition, blocks, split
-from soro_spt.reference import dynamics_terms
+from soro_spt.oracles import dynamics_terms
 from soro_spt.terms import ModelTerms
 
 ARM = S.paper_arm(3, quadrature_points=2)  # cheap to compile

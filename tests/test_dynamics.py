@@ -1,6 +1,6 @@
 """Dynamics against an independent Lagrangian derivation and closed forms.
 
-The oracle (soro_spt/reference/lagrangian.py) shares nothing with soro_spt but the
+The oracle (soro_spt/oracles/lagrangian.py) shares nothing with soro_spt but the
 parameter fields: poses are products of matrix exponentials at the Gauss
 points, body twists are ``vee(g^{-1} dg/dt)`` with ``dg/dt`` a jvp of the pose,
 ``T = 1/2 sum w eta^T Ma eta``, and forces are gradients of MODEL.md's
@@ -21,8 +21,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import soro_spt as ss
-from soro_spt.reference import lagrangian as oracle
-from soro_spt.reference import dynamics_terms
+from soro_spt.oracles import lagrangian as oracle
+from soro_spt.oracles import dynamics_terms
 
 # Three unequal pieces (non-adjacent coupling), every force on: gravity + buoyancy
 # along a direction with all three base components, tangential drag, added mass, tip

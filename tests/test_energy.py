@@ -14,8 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import soro_spt as ss
-from soro_spt.reference import dynamics_terms
-from soro_spt.reference.cases import bent_state
+from soro_spt.oracles import dynamics_terms
+from soro_spt.oracles.cases import bent_state
 
 # Two pieces with gravity + buoyancy and the 10 N tip load (paper preset).
 LOSSY = ss.paper_arm(2, drag_tangent=0.3)

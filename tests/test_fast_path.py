@@ -9,7 +9,7 @@ import pytest
 
 import soro_spt as ss
 from soro_spt import lie
-from soro_spt.reference import dynamics_terms
+from soro_spt.oracles import dynamics_terms
 
 THETAS = (0.0, 1e-12, 1e-9, 1e-6, 1e-4, 1e-2, 1.0, 1.999, 2.0, 2.001, 5.0)
 

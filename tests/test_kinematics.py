@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import soro_spt as ss
-from soro_spt.reference import lagrangian as oracle
+from soro_spt.oracles import lagrangian as oracle
 
 ARM = ss.paper_arm(3, piece_length=jnp.array([0.5, 0.7, 0.8]))
 

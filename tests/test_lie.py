@@ -184,8 +184,8 @@ def test_batched_shapes():
 
 @pytest.mark.parametrize("theta", [0.0, 1e-6, 1.0, 4.0])
 def test_oracle_expm_matches_scipy_expm(theta):
-    """The test oracle's Taylor exponential (soro_spt/reference/lagrangian.py) is accurate too."""
-    from soro_spt.reference.lagrangian import expm as taylor_expm
+    """The test oracle's Taylor exponential (soro_spt/oracles/lagrangian.py) is accurate too."""
+    from soro_spt.oracles.lagrangian import expm as taylor_expm
 
     for x in (0.3, 1.0, 2.0):
         a = x * lie.hat(twist(theta, x, seed=5))

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import soro_spt as ss
-from soro_spt.reference.cases import bent_state
+from soro_spt.oracles.cases import bent_state
 from soro_spt.arm import DEFAULT_QUADRATURE_POINTS
 from soro_spt.quadrature import gauss_legendre
 

@@ -1,4 +1,4 @@
-"""The continuum tendon-rod reference (soro_spt.reference.tendon_rod) against facts it must meet.
+"""The continuum tendon-rod reference (soro_spt.oracles.tendon_rod) against facts it must meet.
 
 1. Closed form: no weight, no tip load, one tendon along the whole rod at a constant
    offset: uniform strain, an exact arc bending toward the tendon.
@@ -19,8 +19,8 @@ import scipy.integrate
 import scipy.optimize
 
 import soro_spt
-from soro_spt.reference import elastica
-from soro_spt.reference import tendon_rod as tr
+from soro_spt.oracles import elastica
+from soro_spt.oracles import tendon_rod as tr
 
 EX = np.array([1.0, 0.0, 0.0])
 

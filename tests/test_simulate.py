@@ -162,10 +162,12 @@ def test_exhausted_step_budget_is_reported():
     kw = dict(t1=0.02, h_fast=0.01, slow_every=2, hold="torque", max_steps=1)
     sol = simulate_spt(arm, ctrl, ref, throw=False, **kw)
     assert int(sol.status) == MAX_STEPS and float(sol.failure_time) == 0.0
+    assert bool(sol.result == S.Status.max_steps) and not bool(sol.result == S.Status.success)
+    assert S.Status[sol.result] == S.STATUS_MESSAGES[MAX_STEPS]
     with pytest.raises(SimulationError, match=r"step budget .*max_steps = 1 per period"):
         simulate_spt(arm, ctrl, ref, **kw)
-    # throw=True under a transformation: a runtime error with a static message.
-    with pytest.raises(Exception, match="the closed loop failed"):
+    # throw=True under a transformation: a runtime error with the status's message.
+    with pytest.raises(Exception, match=r"step budget \(max_steps per period\) was exhausted"):
         jax.block_until_ready(eqx.filter_jit(lambda c: simulate_spt(arm, c, ref, **kw).q)(ctrl))
 
 

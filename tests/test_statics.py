@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 import soro_spt as ss
-from soro_spt.reference import elastica
-from soro_spt.reference.cases import cantilever_arm, pcs_prediction
+from soro_spt.oracles import elastica
+from soro_spt.oracles.cases import cantilever_arm, pcs_prediction
 from soro_spt.statics import EquilibriumError
 
 LENGTH = 2.0

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import soro_spt as ss
-from soro_spt.reference.cases import bent_state
+from soro_spt.oracles.cases import bent_state
 
 ARM = ss.paper_arm(2)  # every force on (paper preset)
 STRAIGHT = ss.rest_strain(ARM)

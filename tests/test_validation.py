@@ -1,4 +1,4 @@
-"""The validation studies (:mod:`soro_spt.reference.validation`) on small cases.
+"""The validation studies (:mod:`soro_spt.oracles.validation`) on small cases.
 
 The full tables are ``python -m experiments.validate_model`` (docs/model.md, "Validation");
 here each study runs at its cheapest and its result is held to what the theory says.
@@ -6,8 +6,8 @@ here each study runs at its cheapest and its result is held to what the theory s
 
 import pytest
 
-from soro_spt.reference import validation
-from soro_spt.reference.cases import cantilever_arm, pcs_prediction
+from soro_spt.oracles import validation
+from soro_spt.oracles.cases import cantilever_arm, pcs_prediction
 
 
 def test_quadrature_error_falls_with_the_points():

@@ -56,6 +56,7 @@ from ._solution import (
     NONFINITE,
     SOLVER_FAILED,
     STATUS_MESSAGES,
+    Status,
     SUCCESS,
     SimulationError,
     Solution,
@@ -72,7 +73,7 @@ NOT_DIFFERENTIATED = (
 __all__ = ["simulate", "simulate_spt", "simulate_pd", "stiff_solver", "ViscoelasticSplit",
            "Noise", "Solution",
            "SimulationError", "raise_if_failed", "SUCCESS", "MAX_STEPS", "NONFINITE",
-           "SOLVER_FAILED", "STATUS_MESSAGES"]
+           "SOLVER_FAILED", "STATUS_MESSAGES", "Status"]
 
 
 def stiff_solver() -> ViscoelasticSplit:
@@ -162,11 +163,9 @@ def simulate(arm: Arm, controller: Controller, reference, *, t1: float, h_fast: 
     if not throw:
         return sol
     if isinstance(sol.status, jax.core.Tracer):
-        # Under a transformation only a static message is possible.
-        return eqx.error_if(sol, sol.status != SUCCESS,
-                            "simulate: the closed loop failed (exhausted step budget or "
-                            "non-finite state); rerun with throw=False and read "
-                            "Solution.status, failure_time, failure_q, failure_qd")
+        # Under a transformation: a runtime error with the status's message (its time
+        # and state: rerun with throw=False and read Solution.failure_time, ...).
+        return sol.result.error_if(sol, sol.status != SUCCESS)
     return raise_if_failed(sol, "simulate",
                            f" (max_steps = {cfg.max_steps} per period of {float(h_fast):g} s)")
 

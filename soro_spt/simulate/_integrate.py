@@ -60,13 +60,13 @@ def advance(field, y, t0, h, args, dt0, frozen, cfg: Settings, f0=None, probe=No
     t1 = t0 + jnp.where(frozen, 0.0, h)
     if cfg.differentiation == "reverse":
         f0 = None
-    terms, args = cfg.solver.terms(field, y, args)
+    ode_terms, args = cfg.solver.ode_terms(field, y, args)
     dtmax = None
     if probe is not None:
         dtmax, probe = cfg.stability_cap.bound(cfg.solver.explicit_field(field), t0, y,
                                                args, probe, first)
     sol = diffrax.diffeqsolve(
-        terms, cfg.solver.solver, t0, t1, None, y, args,
+        ode_terms, cfg.solver.solver, t0, t1, None, y, args,
         stepsize_controller=StepCarriedPID(rtol=cfg.rtol, atol=cfg.atol,
                                            first_dt=jnp.asarray(dt0), dtmax=dtmax),
         max_steps=cfg.max_steps, throw=False, saveat=diffrax.SaveAt(t1=True),

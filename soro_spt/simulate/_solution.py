@@ -7,18 +7,40 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["Solution", "SimulationError", "raise_if_failed", "Failure",
+__all__ = ["Solution", "SimulationError", "raise_if_failed", "Failure", "Status",
            "SUCCESS", "MAX_STEPS", "NONFINITE", "SOLVER_FAILED", "STATUS_MESSAGES"]
 
-SUCCESS, MAX_STEPS, NONFINITE, SOLVER_FAILED = 0, 1, 2, 3
-STATUS_MESSAGES = {
-    SUCCESS: "success",
-    MAX_STEPS: ("the integrator step budget (max_steps per period) was exhausted (a "
-                "differentiated run caps an explicit solver's steps on a stiff loop: raise "
-                "max_steps or pass solver=soro_spt.stiff_solver())"),
-    NONFINITE: "the state or the control became non-finite",
-    SOLVER_FAILED: "the ODE solver failed",
-}
+
+class Status(eqx.Enumeration):
+    """How a closed-loop run ended, each item with its message (as diffrax's ``RESULTS``).
+
+    ``Solution.status`` holds the item's integer code (a plain array: it vmaps, writes
+    to JSON and NumPy files); :attr:`Solution.result` is the item itself, so that
+    ``sol.result == Status.max_steps`` and ``Status[sol.result]`` (the message) read as
+    diffrax's do. The codes: ``success`` 0, ``max_steps`` 1, ``nonfinite`` 2,
+    ``solver_failed`` 3 (:data:`SUCCESS`, ...).
+    """
+
+    success = "success"
+    max_steps = ("the integrator step budget (max_steps per period) was exhausted (a "
+                 "differentiated run caps an explicit solver's steps on a stiff loop: raise "
+                 "max_steps or pass solver=soro_spt.stiff_solver())")
+    nonfinite = "the state or the control became non-finite"
+    solver_failed = "the ODE solver failed"
+
+
+def _code(item) -> int:
+    return int(np.asarray(item._value))
+
+
+#: The integer codes of :class:`Status` (what ``Solution.status`` holds).
+SUCCESS, MAX_STEPS, NONFINITE, SOLVER_FAILED = (
+    _code(Status.success), _code(Status.max_steps), _code(Status.nonfinite),
+    _code(Status.solver_failed))
+#: code -> message, from :class:`Status`.
+STATUS_MESSAGES = {c: Status[i] for c, i in (
+    (SUCCESS, Status.success), (MAX_STEPS, Status.max_steps), (NONFINITE, Status.nonfinite),
+    (SOLVER_FAILED, Status.solver_failed))}
 
 
 class SimulationError(RuntimeError):
@@ -41,8 +63,9 @@ class Solution(eqx.Module):
       ``num_slow_steps`` ``(n_slow,)`` for the decomposed plant's slow solves.
     - ``held``: the controller's held pytree at the end (pass it as ``held0`` to continue
       a run; it carries integrator states and the like).
-    - ``status``: ``SUCCESS`` (0), ``MAX_STEPS`` (1), ``NONFINITE`` (2) or
-      ``SOLVER_FAILED`` (3); ``failure_time``/``failure_q``/``failure_qd``: start of the
+    - ``status``: the integer code of a :class:`Status` item: ``SUCCESS`` (0),
+      ``MAX_STEPS`` (1), ``NONFINITE`` (2) or ``SOLVER_FAILED`` (3) (:attr:`result`: the
+      item, with its message); ``failure_time``/``failure_q``/``failure_qd``: start of the
       failing period and the last finite state there (``nan`` when none failed).
     """
 
@@ -64,6 +87,16 @@ class Solution(eqx.Module):
         """``(n,)``: the controller's fast sample instants ``ts[:-1]`` (of ``u`` and
         ``records``)."""
         return self.ts[..., :-1]
+
+    @property
+    def result(self) -> Status:
+        """The :class:`Status` item of ``status`` (one run, or a batch: compare it with
+        an item, ``sol.result == Status.nonfinite``; ``Status[sol.result]`` is the
+        message of one run)."""
+        # An item's one leaf is its code: the item of ``status`` is ``success``'s tree
+        # with that leaf replaced.
+        code = jnp.asarray(self.status, jnp.int32)
+        return jax.tree.map(lambda _: code, Status.success)
 
     @property
     def ok(self) -> jax.Array:

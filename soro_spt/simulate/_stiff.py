@@ -53,7 +53,7 @@ class Unsplit(eqx.Module):
 
     solver: diffrax.AbstractSolver
 
-    def terms(self, field, y, args):
+    def ode_terms(self, field, y, args):
         return diffrax.ODETerm(field), args
 
     def takes_first_stage(self) -> bool:
@@ -105,11 +105,11 @@ class ViscoelasticSplit(eqx.Module):
         return StabilityCap(real_stability_limit(self.solver.tableau.tableaus[0]))
 
     def explicit_field(self, field):
-        """``f_E``, the part integrated explicitly (reads ``args`` as :meth:`terms`
+        """``f_E``, the part integrated explicitly (reads ``args`` as :meth:`ode_terms`
         returns them)."""
         return _explicit(field)
 
-    def terms(self, field, y, args):
+    def ode_terms(self, field, y, args):
         """``(MultiTerm(f_E, f_I), args with the frozen linear part)`` for one period of
         the full plant from ``y = (q, qd)``; ``args["arm"]`` is the plant."""
         arm = args["arm"]
@@ -118,9 +118,9 @@ class ViscoelasticSplit(eqx.Module):
         gains = None
         if "controller" in args:  # the law is re-formed at the state: its feedback acts
             model = args["model"]
-            terms = plant if model is None else ModelTerms(model, *y)
+            seen = plant if model is None else ModelTerms(model, *y)
             ctrl = args["controller"]
-            gains = ctrl.feedback_gains(terms) if isinstance(ctrl, LinearFeedback) else None
+            gains = ctrl.feedback_gains(seen) if isinstance(ctrl, LinearFeedback) else None
         if gains is not None:
             Kq, Kqd = Kq + gains[0], Kqd + gains[1]
         M = plant.mass_matrix()
@@ -155,7 +155,7 @@ def _explicit(field):
 
 def as_integrator(solver, plant: str):
     """``solver`` (``None``: ``diffrax.Dopri5()``, a diffrax solver, or a
-    :class:`ViscoelasticSplit`) as an object with ``.solver`` and ``.terms``; clear errors."""
+    :class:`ViscoelasticSplit`) as an object with ``.solver`` and ``.ode_terms``; clear errors."""
     solver = diffrax.Dopri5() if solver is None else solver
     if isinstance(solver, ViscoelasticSplit):
         if plant != "full":

@@ -1,8 +1,8 @@
 r"""Validation studies of the PCS core against independent references.
 
 Quadrature convergence, the paper's trapezoid grids against the oracle
-:mod:`soro_spt.reference.lagrangian`, the small-load cantilever against Timoshenko, energy
-drift under Dopri5, large deflection against the elastica :mod:`soro_spt.reference.elastica`
+:mod:`soro_spt.oracles.lagrangian`, the small-load cantilever against Timoshenko, energy
+drift under Dopri5, large deflection against the elastica :mod:`soro_spt.oracles.elastica`
 (docs/model.md, "Validation"). Each study returns a JSON-ready ``dict``; each program it
 runs is compiled once per argument structure and kept (:func:`programs` lists them).
 """
@@ -54,7 +54,7 @@ def quadrature_study(num_pieces=3, bends=(0.5, 1.0, 2.0), points=tuple(range(1, 
     ----------
     num_pieces, bends, seed
         One case per bend (rad per piece): the ``num_pieces``-piece ``paper`` arm at
-        :func:`soro_spt.reference.cases.bent_state`.
+        :func:`soro_spt.oracles.cases.bent_state`.
     points : sequence of int
         The ``K`` compared with :data:`REFERENCE_POINTS`.
     equilibrium : bool
@@ -87,7 +87,7 @@ def quadrature_study(num_pieces=3, bends=(0.5, 1.0, 2.0), points=tuple(range(1, 
 def paper_claim(num_pieces=3, bend=1.0, seed=0):
     """The paper's trapezoid grids against converged Gauss-Legendre, with the oracle.
 
-    At the ``num_pieces``-piece ``paper`` arm's :func:`soro_spt.reference.cases.bent_state`.
+    At the ``num_pieces``-piece ``paper`` arm's :func:`soro_spt.oracles.cases.bent_state`.
 
     Returns
     -------
@@ -160,7 +160,7 @@ def cantilever_table(pieces=(1, 2, 4, 8, 16), length=2.0, force=1e-3):
     """Static tip deflection of the small-load cantilever against Timoshenko.
 
     ``dcm`` material, gravity off, ``length`` in N equal pieces, tip load ``force`` along
-    base +y (:func:`soro_spt.reference.cases.cantilever_arm`).
+    base +y (:func:`soro_spt.oracles.cases.cantilever_arm`).
 
     Returns
     -------
@@ -189,7 +189,7 @@ def large_deflection_table(pieces=(1, 2, 4, 8, 16), length=2.0, force=10.0):
 
     ``dcm`` material, gravity off, ``length`` in N equal pieces, tip load ``force`` along
     base +y (perpendicular to the undeformed axis). PCS: :func:`soro_spt.equilibrium`;
-    reference: :func:`soro_spt.reference.elastica.for_arm` (shooting on the continuum
+    reference: :func:`soro_spt.oracles.elastica.for_arm` (shooting on the continuum
     rod, same stiffnesses).
 
     Returns
@@ -232,7 +232,7 @@ def energy_drift(tolerances=(1e-7, 1e-8, 1e-10), t1=2.0, num_pieces=2, seed=1):
     """Max energy drift ``|E(t) - E(0)|`` over ``[0, t1]`` relative to ``max_t T(t)``.
 
     The conservative ``paper`` arm (no viscosity, no drag; gravity, buoyancy, tip load) from
-    :func:`soro_spt.reference.cases.bent_state` (0.5 rad), Dopri5 at ``rtol = atol = tol``.
+    :func:`soro_spt.oracles.cases.bent_state` (0.5 rad), Dopri5 at ``rtol = atol = tol``.
     ``T`` is the scale because the total has an arbitrary gravity zero.
 
     Returns

@@ -399,7 +399,7 @@ def _shoot(problem, lam, a, b, piece, R0, M0, saves):
 # ---- multiple shooting (NumPy) ----
 def _check_float64():
     if jnp.zeros(()).dtype != jnp.float64:
-        raise RuntimeError("soro_spt.reference.tendon_rod needs float64: switch it on before any "
+        raise RuntimeError("soro_spt.oracles.tendon_rod needs float64: switch it on before any "
                            "JAX computation, jax.config.update('jax_enable_x64', True)")
 
 
