@@ -23,7 +23,7 @@ load +8 %), measurement noise ``--noise Q_STD,QD_STD`` (default 1e-4,1e-3, seed
 - ``floor``: from the target (the settled state of a noise-free delayed run), the
   noisy run's mean and largest ``max_i |q_i - q^d_i|`` after 5 s, raw and estimated;
   ``--predict``: also soro_spt.analysis.noise_floor (the linearised period map with
-  its noise Jacobian: minutes to hours on a loaded CPU).
+  its noise Jacobian; slow: the Jacobian of a slow period of the estimated loop).
 - ``box``: the estimated regulator on the 25 members of the box (E and viscosity
   +-20 %, density and tip load +-10 %: exact, singles, the 16 corners) with noise and
   delay, one compiled program run per member; ``--predict``: first the estimated loop's
@@ -31,7 +31,9 @@ load +8 %), measurement noise ``--noise Q_STD,QD_STD`` (default 1e-4,1e-3, seed
 
 ``--ramp S``: the regulator approaches the set point over an S-second path
 (ScheduledStrainRegulator; default the experiment's: none for 1, 8 s for 2; 0: none). ``--estimator KEY=VALUE``:
-Estimated.design's ``acceleration_std``, ``disturbance_std``, ``substeps``. Settling
+Estimated.design's ``acceleration_std``, ``disturbance_std``, ``substeps``, and
+``path_points`` K (the filter's gain designed at K points of the regulator's path,
+interpolated in time: Estimated, "A gain along a path"). Settling
 is the experiments' rule (2 % of the initial error, held >= 2 s to the end), its band
 widened to 3 F with ``--floor F`` (the noise floor, strain) where that is larger.
 The loop and the four studies are soro_spt.analysis.noise_delay's.
@@ -49,7 +51,7 @@ MEMBER = dict(young=0.07, viscosity=-0.10, density=-0.055, tip_force=0.08)
 #: The box of experiments.robust_box.
 BOX = dict(young=0.2, viscosity=0.2, density=0.1, tip_force=0.1)
 ESTIMATOR = dict(acceleration_std=10.0, disturbance_std=1.0)
-ESTIMATOR_KEYS = ("acceleration_std", "disturbance_std", "substeps")
+ESTIMATOR_KEYS = ("acceleration_std", "disturbance_std", "substeps", "path_points")
 GROWTH_EPS = (1e-8, 1e-4)
 SOLVER = dict(rtol=1e-6, atol=1e-8, max_steps=4096)
 QUICK_COST = "2 s instead of 20 (table, floor, box: the exact model and two corners)"
@@ -74,7 +76,8 @@ def _arguments():
                     help="the controller model's relative errors (young, viscosity, density, "
                          "tip_force; default the issue's)")
     ap.add_argument("--estimator", action="append", default=[], metavar="KEY=VALUE",
-                    help="Estimated.design's acceleration_std, disturbance_std, substeps")
+                    help="Estimated.design's acceleration_std, disturbance_std, substeps; "
+                         "path_points K (the gain along the regulator's path)")
     ap.add_argument("--predict", action="store_true",
                     help="floor: also the linearised loop's noise floor; box: the estimated "
                          "loop's, for the settling rule (slow)")
@@ -101,6 +104,14 @@ def _check(a, cfg):
         if s != int(s) or s < 1:
             raise cli.CliError(f"--estimator substeps must be an integer >= 1, got {s:g}")
         est["substeps"] = int(s)
+    if "path_points" in est:
+        k = est["path_points"]
+        if k != int(k) or k < 2:
+            raise cli.CliError(f"--estimator path_points must be an integer >= 2, got {k:g}")
+        if a.ramp <= 0:
+            raise cli.CliError("--estimator path_points designs the filter along the "
+                               "regulator's path: give a path with --ramp S > 0")
+        est["path_points"] = int(k)
     a.gains = cli.gain_values(a.gain)
     if "ramp" in a.gains:
         raise cli.CliError("--gain ramp: give the path with --ramp S")
