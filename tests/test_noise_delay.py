@@ -251,3 +251,63 @@ def test_estimator_survives_noise_and_delay_at_its_predicted_floor():
     assert 0.5 < np.sqrt((e**2).mean()) / floor.rms < 2
     gap = np.asarray(sol.records["estimate_q"])[k:] - np.asarray(sol.q)[k:-1]
     assert np.sqrt((gap**2).mean()) < 0.5 * NOISE["q_std"]
+
+
+# ---------------------------------------------------------------- the gain along a path
+
+def _path(ref, arm, k=3):
+    """``k`` configurations from the rest strain to the set point, at 0, 1, ... s."""
+    s = np.linspace(0.0, 1.0, k)[:, None]
+    q0 = soro_spt.rest_strain(arm)
+    return q0 + s * (ref.q - q0), np.arange(k, dtype=float)
+
+
+def test_estimator_gain_along_a_path_is_each_points_gain_interpolated_in_time():
+    """Estimated.design with q_design (K, n), t_design (K,): the gain at each point is the
+    one-point design there; between points the gain is linear in time, constant outside;
+    the correction a sample applies is the gain at its time after the first sample; and
+    the schedule's clock follows a restarted run."""
+    arm, _, ref = helpers.setup()
+    inner = _robust(20.0)
+    path, times = _path(ref, arm)
+    kw = dict(h_fast=H, delay=H, substeps=4, **NOISE)
+    est = Estimated.design(inner, arm, ref, q_design=path, t_design=times, **kw)
+    single = [Estimated.design(inner, arm, ref, q_design=q, **kw).gain for q in path]
+    assert est.gain.shape == (3,) + single[0].shape
+    for j in range(3):
+        np.testing.assert_allclose(est.gain[j], single[j], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(est.gain_at(times[j]), single[j], rtol=1e-12, atol=1e-15)
+    assert float(jnp.abs(single[0] - single[2]).max()) > 1e-3 * float(jnp.abs(single[0]).max())
+    np.testing.assert_allclose(est.gain_at(1.25), 0.75 * single[1] + 0.25 * single[2],
+                               rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(est.gain_at(-1.0), single[0], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(est.gain_at(7.0), single[2], rtol=1e-12, atol=1e-15)
+
+    # One sample's correction: the gain at (t - t0), not at t.
+    terms = soro_spt.ModelTerms(arm, ref.q, jnp.zeros_like(ref.q))
+    state = est.start(terms, 0.5, ref.q, jnp.zeros_like(ref.q), ref)
+    y = ref.q + 1e-3
+    x_before = state.x[-1]
+    q_r, _, after = est.read(terms, 1.75, y, jnp.zeros_like(y), state)
+    innovation = jnp.concatenate([y, jnp.zeros_like(y)]) - x_before
+    want = x_before + (est.gain_at(1.25) @ innovation)[:x_before.shape[0]]
+    np.testing.assert_allclose(jnp.concatenate([q_r, after.x[0][q_r.shape[0]:]]), want,
+                               rtol=1e-12, atol=1e-15)
+    held = est.init(terms, 0.5, ref.q, jnp.zeros_like(ref.q), ref)
+    assert float(held.restarted(2.0).state.t0) == pytest.approx(-1.5)
+
+
+def test_estimator_gain_along_a_path_bad_input():
+    arm, _, ref = helpers.setup()
+    inner = _robust(20.0)
+    path, times = _path(ref, arm)
+    kw = dict(h_fast=H, substeps=4, **NOISE)
+    for q, t, match in ((path, times[::-1], "t_design must be finite and increasing"),
+                        (path, times[:2], r"shape \(K, 12\), K >= 2, .* got \(3, 12\) and \(2,\)"),
+                        (path[0], times, r"got \(12,\) and \(3,\)"),
+                        (path, None, r"got \(3, 12\) and None")):
+        with pytest.raises(ValueError, match=match):
+            Estimated.design(inner, arm, ref, q_design=q, t_design=t, **kw)
+    with pytest.raises(ValueError, match="needs predictor='rk4'"):
+        Estimated.design(inner, arm, ref, q_design=path, t_design=times, predictor="exponential",
+                         **kw)

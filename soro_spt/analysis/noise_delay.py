@@ -17,11 +17,12 @@ from __future__ import annotations
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from .. import measures
 from ..arm import rest_strain
-from ..control import Estimated
+from ..control import Estimated, ScheduledStrainRegulator
 from ..simulate import Noise, simulate
 from .metrics import finite_or_none, metrics, peak_strain, run_row, stationary_error
 from .model_error import box_members, model_arm, model_error_run, run_members
@@ -51,7 +52,11 @@ class NoiseDelayLoop:
     ``slow_every``, ``t1``, ``hold``: :func:`soro_spt.simulate`'s; ``noise``: the
     measurement noise's ``(q_std, qd_std)``; ``noise_seed``: its seed; ``delay``: the
     measurement delay (s); ``estimator``: :meth:`Estimated.design`'s keywords
-    (``acceleration_std``, ``disturbance_std``, ``substeps``, ...); ``floor``: the
+    (``acceleration_std``, ``disturbance_std``, ``substeps``, ...) and ``path_points``
+    (``K >= 2``: the filter's gain designed at ``K`` points of a
+    :class:`~soro_spt.control.ScheduledStrainRegulator`'s path from the plant's rest
+    strain, evenly spaced in time over its ramp, :meth:`Estimated.design`'s gain along a
+    path; 0 or absent: one gain, at the set point); ``floor``: the
     settling rule's noise floor (strain; :func:`~soro_spt.analysis.metrics`);
     ``solver``: the other keywords of :func:`soro_spt.simulate` (``rtol``, ...).
     """
@@ -81,10 +86,30 @@ class NoiseDelayLoop:
         kw = dict(self.estimator)
         if substeps is not None:
             kw["substeps"] = kw.get("substeps", substeps)
+        regulator = self.regulator(model)
+        kw.update(self.path_design(regulator, kw.pop("path_points", 0)))
         q_std, qd_std = self.noise_std
-        return Estimated.design(self.regulator(model), model, self.reference,
+        return Estimated.design(regulator, model, self.reference,
                                 h_fast=self.h_fast, delay=self.delay,
                                 q_std=max(q_std, 1e-12), qd_std=max(qd_std, 1e-12), **kw)
+
+    def path_design(self, regulator, points) -> dict:
+        """``q_design``, ``t_design`` of :meth:`Estimated.design` at ``points`` instants
+        evenly spaced over ``regulator``'s ramp, its path from the plant's rest strain
+        (the runs' initial state); ``{}`` for ``points`` 0."""
+        if not points:
+            return {}
+        if isinstance(points, bool) or not (isinstance(points, int) and points >= 2):
+            raise ValueError(f"NoiseDelayLoop: path_points must be an integer >= 2 (or 0: "
+                             f"one gain), got {points!r}")
+        if not isinstance(regulator, ScheduledStrainRegulator):
+            raise ValueError(f"NoiseDelayLoop: path_points needs a regulator with a path "
+                             f"(ScheduledStrainRegulator: a ramp > 0), got "
+                             f"{type(regulator).__name__}")
+        times = jnp.linspace(0.0, 1.0, points) * regulator.ramp
+        q_from, target = rest_strain(self.arm), self.reference(0.0)
+        path = jax.vmap(lambda t: regulator.path(t, target, q_from, 0.0)[0])(times)
+        return dict(q_design=path, t_design=times)
 
     def predicted(self, controller, model):
         """:func:`~soro_spt.analysis.noise_floor` of ``controller`` on this loop (slow)."""
@@ -207,7 +232,11 @@ def noise_delay_box(loop: NoiseDelayLoop, box, groups=("nominal", "singles", "co
     """
     members = box_members(box, groups)
     pieces = loop.arm.num_pieces
-    substeps = max(Estimated.substeps_for(model_arm(pieces, e), loop.reference, loop.h_fast)
+    # The stiffest member's modes at the set point, or along the path the gain follows.
+    path = loop.path_design(loop.regulator(model_arm(pieces, {})),
+                            loop.estimator.get("path_points", 0)).get("q_design")
+    substeps = max(Estimated.substeps_for(model_arm(pieces, e),
+                                          loop.reference if path is None else path, loop.h_fast)
                    for _, e in members)
     floor = loop.floor
     if predict:

@@ -31,6 +31,17 @@ every fast sample ``k``, with the measurement ``y_k`` of ``x_{k-d}``:
 3. the inner controller samples at ``x_k`` (the current state: the delay is
    predicted away), and the torque it writes is kept for the next prediction.
 
+**A gain along a path** (``q_design`` of shape ``(K, 6N)`` with ``t_design`` ``(K,)``):
+the constant gain is that of the model linearised at one configuration, and a loop that
+travels far from it (experiment 2's path from the straight rod to a strongly bent set
+point) can leave the region where that gain stabilises the filter. :meth:`design` then
+designs the gain at each of ``K`` configurations (e.g. points of the regulator's path,
+:meth:`ScheduledStrainRegulator.path`) and the filter uses, at a sample ``t`` s after its
+first, the gains interpolated linearly in time between the two neighbouring points
+(constant outside ``[t_design[0], t_design[-1]]``): gain scheduling, the filter's
+counterpart of the regulator's scheduled stiffness. Not an extended Kalman filter: the
+gains are computed before the run, for the configurations the loop is meant to pass.
+
 **Tuning** (:meth:`Estimated.design`): ``q_std``, ``qd_std`` are the measurement
 noise the filter assumes (the sensor's); ``acceleration_std`` (strain/s^2) is the
 white acceleration the model misses between two samples (its inaccuracy away from
@@ -52,6 +63,7 @@ import math
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..arm import Arm, as_float_array, concrete
 from .kalman import delayed_filter, stiffest_rate
@@ -70,12 +82,18 @@ class EstimatorState(eqx.Module):
     ``(q, qd)`` at the last ``d + 1`` samples, newest first; ``a`` ``(n,)``, the estimated
     acceleration disturbance; ``u`` ``(n,)``, the torque written at the last sample (after
     the estimator's saturation); ``started``: whether a sample was taken (the first one
-    predicts nothing)."""
+    predicts nothing); ``t0``: the time of the first sample (the clock of a scheduled
+    gain)."""
 
     x: jax.Array
     a: jax.Array
     u: jax.Array
     started: jax.Array
+    t0: jax.Array
+
+    def restarted(self, t1) -> "EstimatorState":
+        """The same estimate for a run that restarts its clock at 0 after ``t1`` s."""
+        return dataclasses.replace(self, t0=self.t0 - t1)
 
 
 def _saturate(u, u_max):
@@ -86,7 +104,9 @@ class Estimated(Reader):
     r"""``inner`` sampling an estimate of the current state (module docstring).
 
     Build it with :meth:`design` (the gain from the controller's model). Fields:
-    ``inner``; ``gain`` ``((d + 1) 2n + n, 2n)``, the Kalman gain ``L``; ``step``
+    ``inner``; ``gain`` ``((d + 1) 2n + n, 2n)``, the Kalman gain ``L`` (or ``(K, ...)``,
+    one per time of ``gain_times`` ``(K,)``, increasing: the gain along a path, module
+    docstring); ``step``
     ``(2n, 2n)``, ``Psi = tau phi_1(tau J)`` of one substep ``tau = h / substeps`` of
     the exponential predictor; ``h_fast``: the fast period (s); ``u_max``: the
     saturation the estimator assumes for the torque it predicts with (``None``: none;
@@ -99,6 +119,7 @@ class Estimated(Reader):
     step: jax.Array
     h_fast: jax.Array = eqx.field(converter=as_float_array)
     u_max: jax.Array | None = None
+    gain_times: jax.Array | None = None
     delay: int = eqx.field(static=True, default=0)
     substeps: int = eqx.field(static=True, default=1)
     predictor: str = eqx.field(static=True, default="rk4")
@@ -119,6 +140,16 @@ class Estimated(Reader):
                              f"got shape {self.step.shape}")
         n = nx // 2
         want = (nx * (self.delay + 1) + n, nx)
+        if self.gain_times is not None:
+            k = self.gain_times.shape
+            if len(k) != 1 or k[0] < 2:
+                raise ValueError(f"Estimated: gain_times must be a (K,) array, K >= 2, got "
+                                 f"shape {k}")
+            want = k + want
+            if self.predictor != "rk4":
+                raise ValueError("Estimated: a gain along a path (gain_times) needs "
+                                 "predictor='rk4' (the exponential one is linearised at one "
+                                 "point)")
         if self.gain.shape != want:
             raise ValueError(f"Estimated: gain must have shape {want} for delay = {self.delay} "
                              f"and {n} strains, got shape {self.gain.shape}")
@@ -126,11 +157,13 @@ class Estimated(Reader):
     @classmethod
     def design(cls, inner: Controller, model: Arm, reference, *, h_fast: float,
                q_std, qd_std, delay: float = 0.0, acceleration_std=10.0,
-               disturbance_std=1.0, u_max=None, q_design=None, predictor: str = "rk4",
-               substeps: int | None = None, iterations: int = 64):
+               disturbance_std=1.0, u_max=None, q_design=None, t_design=None,
+               predictor: str = "rk4", substeps: int | None = None, iterations: int = 64):
         r"""The estimator of ``inner`` on ``model`` (the controller's arm), linearised at
         ``q_design`` (default the reference at 0, a set point) at rest under the torque
-        that holds the model there.
+        that holds the model there; with ``q_design`` of shape ``(K, 6N)`` and
+        ``t_design`` ``(K,)`` (s after the first sample, increasing), a gain at each
+        point, interpolated in time (module docstring, "A gain along a path").
 
         **Arguments:**
 
@@ -175,7 +208,23 @@ class Estimated(Reader):
             if isinstance(k, bool) or not (isinstance(k, int) and k >= 1):
                 raise ValueError(f"Estimated.design: {name} must be an integer >= 1, got {k!r}")
         q0 = as_float_array(reference(0.0)[0] if q_design is None else q_design)
-        if q0.shape != (n,):
+        times = None
+        if q0.ndim == 2 or t_design is not None:
+            times = as_float_array(t_design) if t_design is not None else None
+            if times is None or q0.ndim != 2 or q0.shape[1:] != (n,) or times.shape != (
+                    q0.shape[0],) or q0.shape[0] < 2:
+                raise ValueError(f"Estimated.design: a gain along a path takes q_design of "
+                                 f"shape (K, {n}), K >= 2, and t_design of shape (K,), got "
+                                 f"{q0.shape} and "
+                                 f"{None if times is None else times.shape}")
+            tc = concrete(times)
+            if tc is not None and not (np.all(np.isfinite(tc)) and np.all(np.diff(tc) > 0)):
+                raise ValueError(f"Estimated.design: t_design must be finite and increasing, "
+                                 f"got {tc.tolist()}")
+            if predictor != "rk4":
+                raise ValueError("Estimated.design: a gain along a path needs "
+                                 "predictor='rk4'")
+        elif q0.shape != (n,):
             raise ValueError(f"Estimated.design: q_design must have shape ({n},), got shape "
                              f"{q0.shape}")
         if u_max is not None:
@@ -197,8 +246,14 @@ class Estimated(Reader):
             raise ValueError("Estimated.design: substeps must be given for a traced model "
                              "(the RK4 predictor's steps resolve its stiffest mode: "
                              "Estimated.substeps_for of the stiffest member)")
-        L, Psi = delayed_filter(model, q0, h, q_std, qd_std, acc, dist, d, iterations, substeps)
-        return cls(inner, gain=L, step=Psi, h_fast=h, u_max=u_max, delay=d,
+        if times is None:
+            L, Psi = delayed_filter(model, q0, h, q_std, qd_std, acc, dist, d, iterations,
+                                    substeps)
+        else:
+            L, Psi = eqx.filter_vmap(lambda q: delayed_filter(
+                model, q, h, q_std, qd_std, acc, dist, d, iterations, substeps))(q0)
+            Psi = Psi[-1]  # unused by the RK4 predictor
+        return cls(inner, gain=L, step=Psi, h_fast=h, u_max=u_max, gain_times=times, delay=d,
                    substeps=substeps, predictor=predictor)
 
     @staticmethod
@@ -206,15 +261,27 @@ class Estimated(Reader):
         """The fewest RK4 steps per fast period that resolve the stiffest mode of
         ``model`` at rest at ``q_design`` (strains, or a set point): ``ceil(|lambda_max|
         h_fast / 2.5)`` (the method's limit is 2.78). Concrete arguments only."""
-        q = q_design(0.0)[0] if callable(q_design) else q_design
-        lam = float(stiffest_rate(model, as_float_array(q)))
+        q = as_float_array(q_design(0.0)[0] if callable(q_design) else q_design)
+        qs = q[None] if q.ndim == 1 else q  # a path: its stiffest point
+        lam = max(float(stiffest_rate(model, p)) for p in qs)
         return max(1, math.ceil(lam * float(h_fast) / 2.5))
+
+    def gain_at(self, t):
+        """The filter's gain ``t`` s after its first sample: ``gain``, or along a path the
+        gains of ``gain_times`` interpolated linearly (constant outside)."""
+        if self.gain_times is None:
+            return self.gain
+        k = self.gain_times.shape[0]
+        eye = jnp.eye(k, dtype=self.gain.dtype)
+        w = jax.vmap(lambda e: jnp.interp(t, self.gain_times, e))(eye)  # hat functions
+        return jnp.tensordot(w, self.gain, 1)
 
     # -- the Reader hooks
     def start(self, terms, t, q, qd, ref):
         x = jnp.concatenate([q, qd])
         return EstimatorState(x=jnp.tile(x, (self.delay + 1, 1)), a=jnp.zeros_like(q),
-                              u=jnp.zeros_like(q), started=jnp.asarray(False))
+                              u=jnp.zeros_like(q), started=jnp.asarray(False),
+                              t0=jnp.asarray(t, q.dtype))
 
     def predict(self, terms, state):
         """``x_k^-``: the last estimate advanced over one period under the torque written
@@ -245,12 +312,12 @@ class Estimated(Reader):
         d = self.delay
         history = jnp.concatenate([self.predict(terms, state)[None], state.x[:d]], 0)
         innovation = jnp.concatenate([q, qd]) - history[d]
-        dx = self.gain @ innovation
+        dx = self.gain_at(t - state.t0) @ innovation
         history = history + dx[:2 * n * (d + 1)].reshape(history.shape)
         a = state.a + dx[2 * n * (d + 1):]
         x = history[0]
         return x[:n], x[n:], EstimatorState(x=history, a=a, u=state.u,
-                                            started=jnp.asarray(True))
+                                            started=jnp.asarray(True), t0=state.t0)
 
     def written(self, state, u):
         return dataclasses.replace(state, u=_saturate(u, self.u_max))
