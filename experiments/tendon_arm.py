@@ -127,10 +127,10 @@ def _targets(arm, act, args):
 
 
 def _members(args):
-    from soro_spt.analysis import ACTUATED_BOX, box_members
+    from soro_spt.analysis import ACTUATED_BOX, ACTUATED_PARAMETERS, box_members
 
     if args.box:
-        return box_members(ACTUATED_BOX)
+        return box_members(ACTUATED_BOX, parameters=ACTUATED_PARAMETERS)
     return [("nominal" if not args.errors else
              ",".join(f"{k}={v:g}" for k, v in args.errors.items()), dict(args.errors))]
 
@@ -146,6 +146,7 @@ def run(args):
 
     rows, figures = [], []
     loop_kw = digital.digital_kwargs(args)
+    members = _members(args)  # the box's names checked before anything compiles
     for n in args.pieces:
         arm, act = _plant(args.actuators, n)
         names, targets = _targets(arm, act, args)
@@ -154,7 +155,7 @@ def run(args):
         q0 = soro_spt.equilibrium(arm)
         print(f"\n{n} pieces, {act.size} {args.actuators}, {len(names)} targets, "
               f"{args.t1:g} s, efforts held at {args.h_fast:g} s")
-        for member, errors in _members(args):
+        for member, errors in members:
             model, model_act = A.actuated_model(n, act, errors) if errors else (None, None)
             controllers = A.actuated_controllers(
                 arm, act, args.controller, targets, partition=partition, h_fast=args.h_fast,
@@ -182,7 +183,7 @@ def run(args):
                       f"{cli.fmt(worst)} m, min effort {cli.fmt(float(np.min(out['min_effort'])))}"
                       f", saturated {cli.fmt(float(np.max(out['saturated_fraction'])))} "
                       f"({wall:.0f} s)")
-                if not args.no_figures and member == _members(args)[0][0]:
+                if not args.no_figures and member == members[0][0]:
                     figures += _figures(args, arm, act, n, cname, names, targets, qs, us)
         if not args.no_figures:
             from soro_spt import plotting

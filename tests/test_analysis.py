@@ -251,3 +251,17 @@ def test_period_map_spt_acceleration_hold_is_the_sampled_design():
     assert pm.spectral_radius == pytest.approx(poles.max(), abs=1e-9)
     ev = np.abs(np.linalg.eigvals(pm.jacobian))
     assert np.isclose(ev, poles.min(), atol=1e-8).any()
+
+
+def test_the_actuated_box_has_its_offset_members():
+    """The actuated experiments' box (five parameters, the tendon offsets among them):
+    1 + 2 x 5 + 2^5 members, each with every parameter; the arm's box refuses the
+    offsets (a name it cannot apply)."""
+    box, names = analysis.ACTUATED_BOX, analysis.ACTUATED_PARAMETERS
+    members = analysis.box_members(box, parameters=names)
+    assert len(members) == 1 + 2 * len(box) + 2 ** len(box) == 43
+    assert all(set(e) == set(box) for _, e in members)
+    assert ("offset_scale -10%", dict.fromkeys(box, 0.0) | {"offset_scale": -0.1}) in members
+    assert {e["offset_scale"] for _, e in members if _.startswith("corner")} == {0.1, -0.1}
+    with pytest.raises(ValueError, match=r"unknown parameters \['offset_scale'\]"):
+        analysis.box_members(box)

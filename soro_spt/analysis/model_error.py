@@ -25,14 +25,14 @@ __all__ = ["ERROR_PARAMETERS", "EXACT_AND_CORNERS", "model_arm", "box_members", 
 ERROR_PARAMETERS = ("young", "viscosity", "density", "tip_force")
 
 
-def _check_errors(errors, who):
+def _check_errors(errors, who, parameters=ERROR_PARAMETERS):
     if not hasattr(errors, "keys"):
         raise TypeError(f"{who}: errors must be a mapping of parameter names to relative "
                         f"errors, got {type(errors).__name__}")
-    unknown = sorted(set(errors) - set(ERROR_PARAMETERS))
+    unknown = sorted(set(errors) - set(parameters))
     if unknown:
         raise ValueError(f"{who}: errors names unknown parameters {unknown}; expected some "
-                         f"of {list(ERROR_PARAMETERS)}")
+                         f"of {list(parameters)}")
 
 
 def model_arm(pieces: int, errors):
@@ -56,23 +56,23 @@ def model_arm(pieces: int, errors):
                      tip_force=nominal.tip_force * jnp.asarray(scale["tip_force"]))
 
 
-def _check_box(box, who):
-    _check_errors(box, who)
+def _check_box(box, who, parameters=ERROR_PARAMETERS):
+    _check_errors(box, who, parameters)
     bad = {k: v for k, v in box.items() if not (isinstance(v, (int, float)) and v >= 0)}
     if bad:
         raise ValueError(f"{who}: the box's half-widths must be numbers >= 0, got {bad}")
 
 
-def box_corners(box) -> list[tuple[str, dict]]:
+def box_corners(box, *, parameters=ERROR_PARAMETERS) -> list[tuple[str, dict]]:
     """The ``2^k`` corners of a box of relative errors.
 
-    **Arguments:** ``box``: ``{parameter: half-width}`` (``k`` parameters of
-    :data:`ERROR_PARAMETERS`).
+    **Arguments:** ``box``: ``{parameter: half-width}`` (``k`` of ``parameters``, by
+    default :data:`ERROR_PARAMETERS`; the actuated experiments' add ``offset_scale``).
 
     **Returns:** ``[(name, {parameter: +-half-width})]``, ``name`` = ``"corner "`` and
     one sign per parameter in the box's order (``"corner +-++"``), all plus first.
     """
-    _check_box(box, "box_corners")
+    _check_box(box, "box_corners", parameters)
     out = []
     for signs in itertools.product((1, -1), repeat=len(box)):
         name = "corner " + "".join("+-"[s < 0] for s in signs)
@@ -80,17 +80,19 @@ def box_corners(box) -> list[tuple[str, dict]]:
     return out
 
 
-def box_members(box, groups=("nominal", "singles", "corners")) -> list[tuple[str, dict]]:
+def box_members(box, groups=("nominal", "singles", "corners"), *,
+                parameters=ERROR_PARAMETERS) -> list[tuple[str, dict]]:
     """Members of a box of relative errors, by group.
 
     **Arguments:** ``box``: ``{parameter: half-width}``; ``groups``: some of
     ``"nominal"`` (the exact model), ``"singles"`` (each parameter at +- its half-width,
-    the others exact) and ``"corners"`` (:func:`box_corners`).
+    the others exact) and ``"corners"`` (:func:`box_corners`); ``parameters``: the
+    names the box may hold (default :data:`ERROR_PARAMETERS`).
 
     **Returns:** ``[(name, {parameter: relative error})]`` (every parameter of the box
     in each), in the order nominal, singles, corners.
     """
-    _check_box(box, "box_members")
+    _check_box(box, "box_members", parameters)
     unknown = sorted(set(groups) - {"nominal", "singles", "corners"})
     if unknown or isinstance(groups, str):
         raise ValueError(f"box_members: groups must be some of 'nominal', 'singles', "
@@ -104,7 +106,7 @@ def box_members(box, groups=("nominal", "singles", "corners")) -> list[tuple[str
             for sign in (1, -1):
                 out.append((f"{key} {'+-'[sign < 0]}{100 * d:g}%", dict(zero, **{key: sign * d})))
     if "corners" in groups:
-        out += box_corners(box)
+        out += box_corners(box, parameters=parameters)
     return out
 
 
