@@ -77,6 +77,10 @@ def build_parser():
     ap.add_argument("--rho", type=cli.positive, default=0.01,
                     help="lqr: the weight of the efforts in its cost (default %(default)s)")
     digital.add_digital(ap, u_max=False)  # the actuators bound the efforts
+    ap.add_argument("--estimate", action="store_true",
+                    help="every law behind a state estimate (soro_spt.control.Estimated: a "
+                         "Kalman filter on the controller's model at each target, for the "
+                         "--noise levels, predicting the --delay away); needs --noise")
     ap.add_argument("--box", action="store_true", help="every member of the model-error box")
     ap.add_argument("--model", action="append", default=[], metavar="KEY=VALUE",
                     help="one model error (young, viscosity, density, tip_force, offset_scale)")
@@ -99,6 +103,9 @@ def _check(args):
                                                                     "--target-efforts")
     args.tip = None if args.target_tip is None else _vector(args.target_tip, "--target-tip")
     digital.check_digital(args, h_fast=args.h_fast, t1=args.t1)
+    if args.estimate and not (args.noise and all(v > 0 for v in args.noise)):
+        raise cli.CliError("--estimate designs the filter for the sensor's noise: give "
+                           "--noise Q_STD,QD_STD (both > 0)")
     if args.tip is not None and len(args.tip) != 3:
         raise cli.CliError(f"--target-tip must be three numbers x,y,z, got {len(args.tip)}")
     if args.efforts is not None and any(a < 0 for a in args.efforts):
@@ -161,6 +168,10 @@ def run(args):
                 arm, act, args.controller, targets, partition=partition, h_fast=args.h_fast,
                 rho=args.rho, defaults=dict(kp=config["kp"], kd=config["kd"]), model=model,
                 model_actuation=model_act)
+            if args.estimate:
+                controllers = A.estimated_controllers(
+                    controllers, targets, arm if model is None else model, h_fast=args.h_fast,
+                    q_std=args.noise[0], qd_std=args.noise[1], delay=args.delay)
             for cname, ctrl in controllers.items():
                 t = time.perf_counter()
                 with runtime.compiling(f"{cname} on {member}"):
@@ -207,7 +218,7 @@ def _write(args, rows):
         f"experiments.{NAME}", args.argv), config=dict(
             actuators=args.actuators, pieces=args.pieces, t1=args.t1, h_fast=args.h_fast,
             slow_every=args.slow_every, seed=args.seed, box=args.box, errors=args.errors,
-            rho=args.rho, **digital.digital_config(args)),
+            rho=args.rho, estimate=args.estimate, **digital.digital_config(args)),
         rows=rows, units=dict(tip_error="m", peak_effort="N or Pa", min_effort="N or Pa",
                               peak_clip="N or Pa", saturated_fraction="1 (share of samples)"))
 

@@ -342,3 +342,63 @@ def test_actuated_batch_reports_each_target():
         start = np.linalg.norm(np.asarray(ss.tip_pose(arm, q0)[:3, 3] - ss.tip_pose(arm, q_t)[:3, 3]))
         assert out["status"][k] == 0 and out["tip_error"][k] < 0.5 * start
         assert out["min_effort"][k] >= 0
+
+
+@pytest.mark.slow
+def test_estimator_predicts_the_delay_away_for_a_law_that_commands_efforts():
+    """Estimated around ActuatorLQR (efforts held 20 ms, two periods of delay, no noise,
+    exact model): the wrapper commands efforts as its inner law does, its prediction
+    applies them through the model's tendons, so the estimate the law reads is the
+    plant's current state (to 1e-2 of what the delayed reading misses by) and the
+    delayed, estimated loop is the undelayed one (to 1e-3 of its distance to the
+    target)."""
+    from soro_spt.control import Estimated
+
+    arm, act = ss.tendon_arm(2, sections=1, per_section=4)
+    target = ss.SetPoint.from_efforts(arm, act, jnp.array([30.0, 10.0, 20.0, 15.0]))
+    h = 0.02
+    lqr = ss.ActuatorLQR.design(arm, act, target.q, h)
+    est = Estimated.design(lqr, arm, target, h_fast=h, delay=2 * h, q_std=1e-4, qd_std=1e-3,
+                           substeps=20)
+    assert est.commands == "efforts"
+    with pytest.raises(ValueError, match="u_max is a torque saturation"):
+        Estimated.design(lqr, arm, target, h_fast=h, q_std=1e-4, qd_std=1e-3, u_max=10.0)
+    dq = 1e-2 * jax.random.normal(jax.random.PRNGKey(1), (arm.dof,))
+    kw = dict(t1=2.0, h_fast=h, slow_every=1, hold="torque", actuation=act, q0=target.q + dq)
+    sol = ss.simulate(arm, est, target, delay=2 * h, **kw)
+    undelayed = ss.simulate(arm, lqr, target, **kw)
+    q, e = np.asarray(sol.q)[:-1], np.asarray(sol.records["estimate_q"])
+    late = np.abs(q[2:] - q[:-2]).max()
+    assert 0 < np.abs(e - q).max() < 1e-2 * late
+    off = np.abs(np.asarray(undelayed.q) - np.asarray(target.q)).max()
+    assert np.abs(np.asarray(sol.q) - np.asarray(undelayed.q)).max() < 1e-3 * off
+
+
+@pytest.mark.slow
+def test_estimated_controllers_put_every_kind_of_law_behind_its_estimate():
+    """analysis.estimated_controllers: per-target designs, one law for all targets and a
+    law made at its target all become one Estimated per target (the filter designed at
+    that target, one substep count for all, so they stack); the made law is made inside."""
+    from soro_spt.analysis import estimated_controllers, random_efforts, reachable_targets
+    from soro_spt.control import Estimated
+
+    arm, act = ss.tendon_arm(2, sections=1, per_section=4)
+    targets = reachable_targets(arm, act, random_efforts(act, 2, seed=3, scale=40.0))
+    lqr = [ss.ActuatorLQR.design(arm, act, q, 0.02) for q in targets]
+    laws = dict(lqr=lqr, pid=ss.ActuatorPID(kp=100.0, kd=10.0, ki=1.0),
+                made=lambda q_t: ss.ActuatorLQR.design(arm, act, q_t, 0.02))
+    kw = dict(h_fast=0.02, q_std=1e-4, qd_std=1e-3, delay=0.02)
+    out = estimated_controllers(laws, targets, arm, **kw)
+    for name in ("lqr", "pid"):
+        assert len(out[name]) == len(targets)
+        assert all(isinstance(e, Estimated) for e in out[name])
+        assert len({e.substeps for e in out[name]}) == 1
+        jax.tree.map(lambda *x: jnp.stack(x), *out[name])  # they stack
+    for k, q in enumerate(targets):
+        alone = Estimated.design(lqr[k], arm, ss.SetPoint(q), q_design=q,
+                                 substeps=out["lqr"][k].substeps, **kw)
+        np.testing.assert_allclose(out["lqr"][k].gain, alone.gain, rtol=1e-12, atol=1e-15)
+        assert out["pid"][k].inner is laws["pid"]
+    made = out["made"](targets[1])
+    assert isinstance(made, Estimated) and isinstance(made.inner, ss.ActuatorLQR)
+    np.testing.assert_allclose(made.gain, out["lqr"][1].gain, rtol=1e-12, atol=1e-15)

@@ -58,6 +58,8 @@ BAD = [
     (tendon_arm, ["--target-efforts", "1,-2"], "--target-efforts must be >= 0"),
     (tendon_arm, ["--pieces", "1"], "--pieces must be >= 2"),
     (tendon_arm, ["--box", "--model", "young=0.1"], "exclude each other"),
+    (tendon_arm, ["--estimate"], "--estimate designs the filter for the sensor's noise"),
+    (tendon_arm, ["--estimate", "--noise", "0,1e-3"], "give --noise Q_STD,QD_STD"),
     (gradient_check, ["--step", "0"], "--step"),
     (gradient_check, ["--pieces", "0"], "--pieces"),
     (tune_gains, ["--steps", "0"], "--steps"),

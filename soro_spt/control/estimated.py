@@ -31,6 +31,12 @@ every fast sample ``k``, with the measurement ``y_k`` of ``x_{k-d}``:
 3. the inner controller samples at ``x_k`` (the current state: the delay is
    predicted away), and the torque it writes is kept for the next prediction.
 
+An inner controller that commands actuator efforts (``commands = "efforts"``, e.g.
+:class:`~soro_spt.control.ActuatorLQR`) is estimated the same way: the prediction
+applies its efforts, clipped to the actuators' bounds as the drive clips them, through
+the model's actuators at the estimate (``B(x) a``; the simulator's ``model_actuation``,
+else the plant's).
+
 **A gain along a path** (``q_design`` of shape ``(K, 6N)`` with ``t_design`` ``(K,)``):
 the constant gain is that of the model linearised at one configuration, and a loop that
 travels far from it (experiment 2's path from the straight rod to a strongly bent set
@@ -228,6 +234,10 @@ class Estimated(Reader):
             raise ValueError(f"Estimated.design: q_design must have shape ({n},), got shape "
                              f"{q0.shape}")
         if u_max is not None:
+            if inner.commands == "efforts":
+                raise ValueError("Estimated.design: u_max is a torque saturation; an inner "
+                                 "controller that commands actuator efforts has the "
+                                 "actuators' bounds (the estimator clips to them)")
             u_max = jnp.broadcast_to(as_float_array(u_max), (n,))
         h = jnp.asarray(float(h_fast), q0.dtype)
         traced = concrete(model.young) is None or concrete(q0) is None
@@ -250,9 +260,11 @@ class Estimated(Reader):
             L, Psi = delayed_filter(model, q0, h, q_std, qd_std, acc, dist, d, iterations,
                                     substeps)
         else:
-            L, Psi = eqx.filter_vmap(lambda q: delayed_filter(
-                model, q, h, q_std, qd_std, acc, dist, d, iterations, substeps))(q0)
-            Psi = Psi[-1]  # unused by the RK4 predictor
+            # One point at a time: the one-point program, compiled once for all of them.
+            designs = [delayed_filter(model, q, h, q_std, qd_std, acc, dist, d, iterations,
+                                      substeps) for q in q0]
+            L = jnp.stack([g for g, _ in designs])
+            Psi = designs[-1][1]  # unused by the RK4 predictor
         return cls(inner, gain=L, step=Psi, h_fast=h, u_max=u_max, gain_times=times, delay=d,
                    substeps=substeps, predictor=predictor)
 
@@ -280,7 +292,7 @@ class Estimated(Reader):
     def start(self, terms, t, q, qd, ref):
         x = jnp.concatenate([q, qd])
         return EstimatorState(x=jnp.tile(x, (self.delay + 1, 1)), a=jnp.zeros_like(q),
-                              u=jnp.zeros_like(q), started=jnp.asarray(False),
+                              u=self.command_zeros(terms, q), started=jnp.asarray(False),
                               t0=jnp.asarray(t, q.dtype))
 
     def predict(self, terms, state):
@@ -288,9 +300,14 @@ class Estimated(Reader):
         there, the disturbance added (``substeps`` steps of the ``predictor``)."""
         n = state.a.shape[0]
 
+        efforts = self.commands == "efforts"
+
         def field(x):
-            acc = self.terms_at(terms, x[:n], x[n:]).accelerations(state.u) + state.a
-            return jnp.concatenate([x[n:], acc])
+            at = self.terms_at(terms, x[:n], x[n:])
+            # efforts: the model's actuators at the estimate, the efforts clipped to their
+            # bounds as the drive clips them
+            u = at.actuator_paths()[1] @ terms.actuation.clip(state.u) if efforts else state.u
+            return jnp.concatenate([x[n:], at.accelerations(u) + state.a])
 
         tau = self.h_fast / self.substeps
 

@@ -113,6 +113,24 @@ class Reader(LinearFeedback):
     def has_slow_layer(self) -> bool:
         return self.inner.has_slow_layer
 
+    @property
+    def commands(self) -> str:
+        """The inner controller's: a reader changes what it reads, not what it writes."""
+        return self.inner.commands
+
+    def check_actuation(self, actuation) -> None:
+        self.inner.check_actuation(actuation)
+
+    def command_zeros(self, terms, q):
+        """A zero command of the inner controller's shape: ``(6N,)`` for a force, ``(m,)``
+        for the efforts of ``terms.actuation``."""
+        if self.commands != "efforts":
+            return jnp.zeros_like(q)
+        if terms is None or terms.actuation is None:
+            raise ValueError(f"{type(self).__name__}: its inner controller commands actuator "
+                             f"efforts; the model terms here have no actuation")
+        return jnp.zeros((terms.actuation.size,), q.dtype)
+
     @abc.abstractmethod
     def start(self, terms, t, q, qd, ref):
         """The reader's state before the first sample."""
@@ -137,7 +155,7 @@ class Reader(LinearFeedback):
     def init(self, terms, t, q, qd, ref):
         return ReadingHeld(inner=self.inner.init(terms, t, q, qd, ref),
                            state=self.start(terms, t, q, qd, ref), q=q, qd=qd,
-                           u=jnp.zeros_like(q))
+                           u=self.command_zeros(terms, q))
 
     def taking_over(self, inner_held, q, qd) -> ReadingHeld:
         """The held pytree of this reader taking over a run of its inner controller at the
@@ -146,6 +164,9 @@ class Reader(LinearFeedback):
         that run's ``held``) and the reader's own started at ``(q, qd)``, as at a run's
         first sample."""
         q, qd = jnp.asarray(q), jnp.asarray(qd)
+        if self.commands == "efforts":
+            raise ValueError(f"{type(self).__name__}.taking_over: a reader of a controller "
+                             f"that commands actuator efforts starts with its run (init)")
         if q.ndim != 1 or qd.shape != q.shape:
             raise ValueError(f"{type(self).__name__}.taking_over: q and qd must be (n,) "
                              f"arrays of one shape, got {q.shape} and {qd.shape}")
