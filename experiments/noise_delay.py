@@ -24,9 +24,10 @@ load +8 %), measurement noise ``--noise Q_STD,QD_STD`` (default 1e-4,1e-3, seed
   noisy run's mean and largest ``max_i |q_i - q^d_i|`` after 5 s, raw and estimated;
   ``--predict``: also soro_spt.analysis.noise_floor (the linearised period map with
   its noise Jacobian; slow: the Jacobian of a slow period of the estimated loop).
-- ``box``: the estimated regulator on the 25 members of the box (E and viscosity
-  +-20 %, density and tip load +-10 %: exact, singles, the 16 corners) with noise and
-  delay, one compiled program run per member; ``--predict``: first the estimated loop's
+- ``box``: the estimated regulator (``--raw``: the regulator on the raw measurements)
+  on the 25 members of the box (E and viscosity +-20 %, density and tip load +-10 %:
+  exact, singles, the 16 corners) with noise and delay, one compiled program run per
+  member; ``--predict``: first the estimated loop's
   predicted floor on the exact model, used by the settling rule of every member.
 
 ``--ramp S``: the regulator approaches the set point over an S-second path
@@ -78,6 +79,8 @@ def _arguments():
     ap.add_argument("--estimator", action="append", default=[], metavar="KEY=VALUE",
                     help="Estimated.design's acceleration_std, disturbance_std, substeps; "
                          "path_points K (the gain along the regulator's path)")
+    ap.add_argument("--raw", action="store_true",
+                    help="box: the regulator on the raw measurements, no estimator")
     ap.add_argument("--predict", action="store_true",
                     help="floor: also the linearised loop's noise floor; box: the estimated "
                          "loop's, for the settling rule (slow)")
@@ -113,6 +116,9 @@ def _check(a, cfg):
                                "regulator's path: give a path with --ramp S > 0")
         est["path_points"] = int(k)
     a.gains = cli.gain_values(a.gain)
+    if a.raw and (a.what != "box" or a.predict or est):
+        raise cli.CliError("--raw is box's regulator without its estimator: no --predict, no "
+                           "--estimator")
     if "ramp" in a.gains:
         raise cli.CliError("--gain ramp: give the path with --ramp S")
     return member, dict(ESTIMATOR, **est)
@@ -152,10 +158,11 @@ def _study(a, loop, model):
     if a.what == "floor":
         return analysis.noise_delay_floor(loop, model, predict=a.predict, progress=show)
     groups = ("nominal",) if a.quick else ("nominal", "singles", "corners")
-    rows, seconds = analysis.noise_delay_box(loop, BOX, groups, predict=a.predict,
-                                             progress=show, predicted=_show_floor)
-    print(f"{len(rows)} members in {seconds:.0f} s ({rows[0]['substeps']} RK4 substeps)",
-          flush=True)
+    rows, seconds = analysis.noise_delay_box(loop, BOX, groups, estimated=not a.raw,
+                                             predict=a.predict, progress=show,
+                                             predicted=_show_floor)
+    law = "raw" if a.raw else f"estimated, {rows[0]['substeps']} RK4 substeps"
+    print(f"{len(rows)} members in {seconds:.0f} s ({law})", flush=True)
     return rows
 
 
@@ -208,8 +215,8 @@ def _main(argv):
               f"{cli.fmt(max((r['settling_time'] for r in settled), default=None))} s")
     config = dict(experiment=a.experiment, what=a.what, member=member, noise=list(a.noise),
                   noise_seed=a.noise_seed, delay=a.delay, t1=a.t1, ramp=a.ramp, gains=a.gains,
-                  estimator=estimator, solver=SOLVER, band=records.SETTLING_BAND,
-                  floor=a.floor, floor_factor=records.SETTLING_FLOOR_FACTOR,
+                  estimator=None if a.raw else estimator, raw=a.raw, solver=SOLVER,
+                  band=records.SETTLING_BAND, floor=a.floor, floor_factor=records.SETTLING_FLOOR_FACTOR,
                   min_dwell=records.SETTLING_MIN_DWELL)
     records.write_json(a.json, experiment=NAME, command=records.command_line(
         f"experiments.{NAME}", argv), config=config, rows=rows)

@@ -85,3 +85,23 @@ def test_box_rows_one_per_member_with_the_stiffest_members_substeps():
     assert rows[1]["errors"] == {"young": 0.2}
     # a stiffer model is a different controller: a different run
     assert rows[1]["final_error"] != rows[2]["final_error"]
+
+
+@pytest.mark.slow
+def test_raw_box_rows_are_the_raw_regulators_runs():
+    """noise_delay_box(estimated=False): each member's row is the raw regulator's run on
+    that member's model with the loop's noise and delay; no substeps, no prediction."""
+    from soro_spt import measures
+
+    loop = _loop()
+    box = dict(density=0.1)
+    rows, _ = analysis.noise_delay_box(loop, box, ("singles",), estimated=False)
+    assert [r["member"] for r in rows] == ["density +10%", "density -10%"]
+    for r, (_, errors) in zip(rows, analysis.box_members(box, ("singles",))):
+        model = analysis.model_arm(2, errors)
+        sol = loop.simulate(loop.regulator(model), model, noise=loop.noise(), delay=loop.delay)
+        assert r["substeps"] is None and r["status"] == int(sol.status) == 0
+        err = np.asarray(measures.strain_error(sol, loop.reference))
+        assert r["final_error"] == pytest.approx(float(err[-1]), rel=1e-9)
+    with pytest.raises(ValueError, match="predict is the estimated loop's floor"):
+        analysis.noise_delay_box(loop, box, ("singles",), estimated=False, predict=True)

@@ -216,12 +216,15 @@ def noise_delay_floor(loop: NoiseDelayLoop, model, *, after: float = 5.0,
 
 
 def noise_delay_box(loop: NoiseDelayLoop, box, groups=("nominal", "singles", "corners"), *,
-                    predict: bool = False, progress=None, predicted=None):
+                    estimated: bool = True, predict: bool = False, progress=None,
+                    predicted=None):
     """The estimated law on the members of ``box`` (:func:`box_members` of ``groups``),
     one compiled program run per member, its RK4 substeps those of the stiffest member's
     model (a traced model cannot say).
 
-    **Arguments:** ``predict``: first the estimated loop's predicted floor on the exact
+    **Arguments:** ``estimated``: the regulator behind its estimator (default) or
+    reading the raw, noisy and delayed measurements (``False``: no substeps, no
+    predicted floor); ``predict``: first the estimated loop's predicted floor on the exact
     model (slow), the settling rule's floor of every member (else the loop's);
     ``progress``: called with each member's row as it is done; ``predicted``: called
     with the :class:`~soro_spt.analysis.NoiseFloor` and its wall time (s) once predicted.
@@ -232,6 +235,20 @@ def noise_delay_box(loop: NoiseDelayLoop, box, groups=("nominal", "singles", "co
     """
     members = box_members(box, groups)
     pieces = loop.arm.num_pieces
+    if not estimated:
+        if predict:
+            raise ValueError("noise_delay_box: predict is the estimated loop's floor; the raw "
+                             "regulator (estimated=False) has none here")
+
+        def raw(errors):
+            out = model_error_run(loop.arm, loop.reference, pieces, errors, loop.regulator,
+                                  t1=loop.t1, floor=loop.floor, noise=loop.noise(),
+                                  delay=loop.delay, **loop.settings)
+            return {k: out[k] for k in _BOX_KEYS}
+
+        t0 = time.perf_counter()
+        rows = run_members(raw, members, progress=progress)
+        return [dict(r, substeps=None, floor=loop.floor) for r in rows], time.perf_counter() - t0
     # The stiffest member's modes at the set point, or along the path the gain follows.
     path = loop.path_design(loop.regulator(model_arm(pieces, {})),
                             loop.estimator.get("path_points", 0)).get("q_design")
