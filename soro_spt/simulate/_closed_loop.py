@@ -39,9 +39,11 @@ def run(arm, model, controller, reference, q0, qd0, held0, drive, model_actuatio
     sensor = Sensor(cfg.delay, noise)
     fast_row = block_row_field(part, fast=True) if decomposed else None
     # The sample reads the plant's true state with the plant's own model: its terms are
-    # the plant's at the period's start, so the solver's first stage reuses them.
+    # the plant's at the period's start, so the solver's first stage reuses them (not in
+    # reverse mode: advance evaluates it there, docs/sweeps.md).
     share_first_stage = (not decomposed and model is None and not cfg.delay
-                         and noise is None and cfg.solver.takes_first_stage())
+                         and noise is None and cfg.differentiation != "reverse"
+                         and cfg.solver.takes_first_stage())
     slow_row = block_row_field(part, fast=False) if decomposed else None
 
     def point(k, y, past):
