@@ -201,7 +201,8 @@ def _main(argv):
     model = model_arm(cfg["pieces"], member)
     print(f"experiment {a.experiment}, robust regulator (ramp {a.ramp:g} s, gains {a.gains or 'default'}) "
           f"on model errors {member}, "
-          f"noise {a.noise}, delay {a.delay:g} s, {a.t1:g} s; estimator {estimator}",
+          f"noise {a.noise}, delay {a.delay:g} s, {a.t1:g} s; "
+          f"{'no estimator (--raw)' if a.raw else f'estimator {estimator}'}",
           flush=True)
     rows = _study(a, loop, model)
     used = [(k, h) for k, h in COLUMNS if any(k in r for r in rows)]
