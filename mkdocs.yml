@@ -98,4 +98,5 @@ nav:
       - notebook/2026-12-21-suite-memory.md
       - notebook/2026-12-25-noise-delay-box.md
       - notebook/2026-12-25-reverse-first-stage.md
+      - notebook/2026-12-25-experiment-2-estimator.md
       - notebook/2026-12-21-tendon-arm.md
