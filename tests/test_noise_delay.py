@@ -9,6 +9,8 @@ h_f = 10 ms, m = 2. The period maps are built with ``noise_inputs=True`` and sha
 compiled program; the simulations share another (zero noise is the noise-free run).
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -265,8 +267,9 @@ def _path(ref, arm, k=3):
 def test_estimator_gain_along_a_path_is_each_points_gain_interpolated_in_time():
     """Estimated.design with q_design (K, n), t_design (K,): the gain at each point is the
     one-point design there; between points the gain is linear in time, constant outside;
-    the correction a sample applies is the gain at its time after the first sample; and
-    the schedule's clock follows a restarted run."""
+    the correction a sample applies is the gain at its time after the first sample
+    (counted in fast periods, held at the schedule's end: a restarted run's clock does
+    not move it)."""
     arm, _, ref = helpers.setup()
     inner = _robust(20.0)
     path, times = _path(ref, arm)
@@ -283,18 +286,22 @@ def test_estimator_gain_along_a_path_is_each_points_gain_interpolated_in_time():
     np.testing.assert_allclose(est.gain_at(-1.0), single[0], rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(est.gain_at(7.0), single[2], rtol=1e-12, atol=1e-15)
 
-    # One sample's correction: the gain at (t - t0), not at t.
+    # A sample's correction: the gain at the time since the first sample (fast periods
+    # counted, not the run's clock), held at the schedule's end.
     terms = soro_spt.ModelTerms(arm, ref.q, jnp.zeros_like(ref.q))
-    state = est.start(terms, 0.5, ref.q, jnp.zeros_like(ref.q), ref)
+    zero = jnp.zeros_like(ref.q)
+    first = est.start(terms, 0.5, ref.q, zero, ref)
+    assert float(est.read(terms, 0.5, ref.q, zero, first)[2].elapsed) == 0.0
     y = ref.q + 1e-3
-    x_before = state.x[-1]
-    q_r, _, after = est.read(terms, 1.75, y, jnp.zeros_like(y), state)
-    innovation = jnp.concatenate([y, jnp.zeros_like(y)]) - x_before
-    want = x_before + (est.gain_at(1.25) @ innovation)[:x_before.shape[0]]
-    np.testing.assert_allclose(jnp.concatenate([q_r, after.x[0][q_r.shape[0]:]]), want,
-                               rtol=1e-12, atol=1e-15)
-    held = est.init(terms, 0.5, ref.q, jnp.zeros_like(ref.q), ref)
-    assert float(held.restarted(2.0).state.t0) == pytest.approx(-1.5)
+    for elapsed, want_t in ((1.24, 1.24 + H), (1.995, 2.0), (5.0, 2.0)):
+        state = est.read(terms, 0.5, ref.q, zero, first)[2]
+        state = dataclasses.replace(state, elapsed=jnp.asarray(elapsed))
+        x_before = est.predict(terms, state)
+        q_r, _, after = est.read(terms, 99.0, y, zero, state)
+        assert float(after.elapsed) == pytest.approx(want_t)
+        innovation = jnp.concatenate([y, zero]) - state.x[0]
+        want = x_before + (est.gain_at(want_t) @ innovation)[:x_before.shape[0]]
+        np.testing.assert_allclose(after.x[0], want, rtol=1e-12, atol=1e-15)
 
 
 def test_estimator_gain_along_a_path_bad_input():

@@ -88,18 +88,16 @@ class EstimatorState(eqx.Module):
     ``(q, qd)`` at the last ``d + 1`` samples, newest first; ``a`` ``(n,)``, the estimated
     acceleration disturbance; ``u`` ``(n,)``, the torque written at the last sample (after
     the estimator's saturation); ``started``: whether a sample was taken (the first one
-    predicts nothing); ``t0``: the time of the first sample (the clock of a scheduled
-    gain)."""
+    predicts nothing); ``elapsed``: the time of the last sample after the first, held at
+    the last time of a scheduled gain once it is reached (so a run's clock, and a
+    linearisation over a period once the schedule is over, do not see it; 0 for a
+    constant gain)."""
 
     x: jax.Array
     a: jax.Array
     u: jax.Array
     started: jax.Array
-    t0: jax.Array
-
-    def restarted(self, t1) -> "EstimatorState":
-        """The same estimate for a run that restarts its clock at 0 after ``t1`` s."""
-        return dataclasses.replace(self, t0=self.t0 - t1)
+    elapsed: jax.Array
 
 
 def _saturate(u, u_max):
@@ -293,7 +291,7 @@ class Estimated(Reader):
         x = jnp.concatenate([q, qd])
         return EstimatorState(x=jnp.tile(x, (self.delay + 1, 1)), a=jnp.zeros_like(q),
                               u=self.command_zeros(terms, q), started=jnp.asarray(False),
-                              t0=jnp.asarray(t, q.dtype))
+                              elapsed=jnp.zeros((), q.dtype))
 
     def predict(self, terms, state):
         """``x_k^-``: the last estimate advanced over one period under the torque written
@@ -329,12 +327,14 @@ class Estimated(Reader):
         d = self.delay
         history = jnp.concatenate([self.predict(terms, state)[None], state.x[:d]], 0)
         innovation = jnp.concatenate([q, qd]) - history[d]
-        dx = self.gain_at(t - state.t0) @ innovation
+        end = 0.0 if self.gain_times is None else self.gain_times[-1]
+        elapsed = jnp.minimum(jnp.where(state.started, state.elapsed + self.h_fast, 0.0), end)
+        dx = self.gain_at(elapsed) @ innovation
         history = history + dx[:2 * n * (d + 1)].reshape(history.shape)
         a = state.a + dx[2 * n * (d + 1):]
         x = history[0]
         return x[:n], x[n:], EstimatorState(x=history, a=a, u=state.u,
-                                            started=jnp.asarray(True), t0=state.t0)
+                                            started=jnp.asarray(True), elapsed=elapsed)
 
     def written(self, state, u):
         return dataclasses.replace(state, u=_saturate(u, self.u_max))

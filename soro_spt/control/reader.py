@@ -79,13 +79,9 @@ class ReadingHeld(eqx.Module):
 
     def restarted(self, t1) -> "ReadingHeld":
         """The same memory for a run that restarts its clock at 0 after ``t1`` s (the inner
-        controller's held times and the reader's shifted)."""
-        out = self
-        for name in ("inner", "state"):
-            shift = getattr(getattr(self, name), "restarted", None)
-            if shift is not None:
-                out = dataclasses.replace(out, **{name: shift(t1)})
-        return out
+        controller's held times shifted)."""
+        shift = getattr(self.inner, "restarted", None)
+        return self if shift is None else dataclasses.replace(self, inner=shift(t1))
 
 
 class Reader(LinearFeedback):
