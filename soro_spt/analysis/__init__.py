@@ -8,13 +8,13 @@ Above :mod:`soro_spt.simulate` and :mod:`soro_spt.measures`, below the programs
 (``experiments/``): what a program computes besides parsing and printing lives here.
 """
 
+from .estimates import estimated_controllers
 from .actuated import (
     ACTUATED_BOX,
     ACTUATED_PARAMETERS,
     TIP_REACHED,
     actuated_batch,
     actuated_controllers,
-    estimated_controllers,
     actuated_metrics,
     actuated_model,
     actuated_targets,

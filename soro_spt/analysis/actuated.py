@@ -23,7 +23,7 @@ import numpy as np
 from .. import measures
 from ..actuation import Actuation, efforts_for_tip, typical_efforts
 from ..control import (ActuatorLQR, ActuatorPID, Allocated, Controller, EnergyShaping,
-                       Estimated, SetPoint, registry)
+                       SetPoint, registry)
 from ..kinematics import backbone, tip_pose
 from ..statics import equilibrium
 from ..simulate import simulate
@@ -33,7 +33,7 @@ from .model_error import ERROR_PARAMETERS, model_arm
 __all__ = ["ACTUATED_BOX", "ACTUATED_PARAMETERS", "TIP_REACHED", "scaled_offsets",
            "random_efforts", "reachable_targets", "tip_targets", "actuated_targets",
            "workspace_tips", "actuated_metrics", "actuated_batch", "actuated_model",
-           "actuator_controllers", "actuated_controllers", "estimated_controllers"]
+           "actuator_controllers", "actuated_controllers"]
 
 #: The model-error box of the actuated experiments (half-widths, relative): the arm's
 #: parameters as :data:`~soro_spt.analysis.ERROR_PARAMETERS`, and the actuators' offsets.
@@ -293,32 +293,3 @@ def actuated_controllers(arm, actuation, names, targets, *, partition=None, h_fa
             out[name] = Allocated(registry.make(name, partition, defaults=defaults))
     return out
 
-
-def estimated_controllers(controllers: dict, targets, model, *, h_fast: float, q_std, qd_std,
-                          delay: float = 0.0, **design) -> dict:
-    """Each of ``controllers`` (as :func:`actuated_controllers` returns them) behind its
-    state estimate: :meth:`~soro_spt.control.Estimated.design` on the controller's arm
-    ``model`` at each target (the filter linearised there), one per target, with the
-    sensor's noise ``q_std``, ``qd_std``, the ``delay`` (s) and ``design``'s keywords
-    (``acceleration_std``, ``disturbance_std``, ...). The RK4 substeps are the most any
-    target needs (one static count, so the designs stack into one batch); a law designed
-    inside the batch (a function of the target) is designed there with them.
-    """
-    targets = [jnp.asarray(q) for q in targets]
-    if "substeps" not in design:
-        design = dict(design, substeps=max(Estimated.substeps_for(model, q, h_fast)
-                                           for q in targets))
-    kw = dict(h_fast=h_fast, q_std=q_std, qd_std=qd_std, delay=delay, **design)
-
-    def wrap(ctrl, q_t):
-        return Estimated.design(ctrl, model, SetPoint(q_t), q_design=q_t, **kw)
-
-    out = {}
-    for name, ctrl in controllers.items():
-        if isinstance(ctrl, (list, tuple)):
-            out[name] = [wrap(c, q) for c, q in zip(ctrl, targets)]
-        elif isinstance(ctrl, Controller):
-            out[name] = [wrap(ctrl, q) for q in targets]
-        else:
-            out[name] = lambda q_t, make=ctrl: wrap(make(q_t), q_t)
-    return out

@@ -37,24 +37,16 @@ applies its efforts, clipped to the actuators' bounds as the drive clips them, t
 the model's actuators at the estimate (``B(x) a``; the simulator's ``model_actuation``,
 else the plant's).
 
-**A gain along a path** (``q_design`` of shape ``(K, 6N)`` with ``t_design`` ``(K,)``):
-the constant gain is that of the model linearised at one configuration, and a loop that
-travels far from it (experiment 2's path from the straight rod to a strongly bent set
-point) can leave the region where that gain stabilises the filter. :meth:`design` then
-designs the gain at each of ``K`` configurations (e.g. points of the regulator's path,
-:meth:`ScheduledStrainRegulator.path`) and the filter uses, at a sample ``t`` s after its
-first, the gains interpolated linearly in time between the two neighbouring points
-(constant outside ``[t_design[0], t_design[-1]]``): gain scheduling, the filter's
-counterpart of the regulator's scheduled stiffness. Not an extended Kalman filter: the
-gains are computed before the run, for the configurations the loop is meant to pass.
+**A gain along a path** (``q_design`` ``(K, 6N)``, ``t_design`` ``(K,)``): a constant gain
+holds the filter only near its design point (experiment 2's path: docs/sampled_data.md).
+:meth:`design` then designs the gain at each of ``K`` configurations (e.g. points of
+:meth:`ScheduledStrainRegulator.path`) and a sample ``t`` s after the first (counted in
+fast periods) uses the gains interpolated in time, constant outside ``t_design``: gain
+scheduling, computed before the run; not an extended Kalman filter.
 
-**Tuning** (:meth:`Estimated.design`): ``q_std``, ``qd_std`` are the measurement
-noise the filter assumes (the sensor's); ``acceleration_std`` (strain/s^2) is the
-white acceleration the model misses between two samples (its inaccuracy away from
-the design point); ``disturbance_std`` (strain/s^2 per sample) is how fast the
-estimated disturbance may move (the model error changes with the configuration).
-Smaller process noise trusts the model more: less noise in the estimate, more
-lag and bias under model error.
+**Tuning** (:meth:`Estimated.design`; docs/sampled_data.md, "The estimator"):
+``q_std``, ``qd_std``, the sensor's noise; ``acceleration_std``, ``disturbance_std``,
+the process noise (less trusts the model more: less noise, more lag and bias).
 
 :class:`Reader` is the base of a controller that substitutes what its inner
 controller reads (also the analysis's model of the sensor:
@@ -64,15 +56,14 @@ controller reads (also the analysis's model of the sensor:
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from ..arm import Arm, as_float_array, concrete
-from .kalman import delayed_filter, stiffest_rate
+from ..arm import Arm, as_float_array
+from .kalman import (check_path, delayed_filter, design_substeps, interpolated_gain,
+                     rk4_substeps)
 from .protocol import Controller
 from .reader import Reader, check_noise_levels, delay_periods
 
@@ -214,17 +205,7 @@ class Estimated(Reader):
         q0 = as_float_array(reference(0.0)[0] if q_design is None else q_design)
         times = None
         if q0.ndim == 2 or t_design is not None:
-            times = as_float_array(t_design) if t_design is not None else None
-            if times is None or q0.ndim != 2 or q0.shape[1:] != (n,) or times.shape != (
-                    q0.shape[0],) or q0.shape[0] < 2:
-                raise ValueError(f"Estimated.design: a gain along a path takes q_design of "
-                                 f"shape (K, {n}), K >= 2, and t_design of shape (K,), got "
-                                 f"{q0.shape} and "
-                                 f"{None if times is None else times.shape}")
-            tc = concrete(times)
-            if tc is not None and not (np.all(np.isfinite(tc)) and np.all(np.diff(tc) > 0)):
-                raise ValueError(f"Estimated.design: t_design must be finite and increasing, "
-                                 f"got {tc.tolist()}")
+            times = check_path(q0, t_design, n, "Estimated.design")
             if predictor != "rk4":
                 raise ValueError("Estimated.design: a gain along a path needs "
                                  "predictor='rk4'")
@@ -238,22 +219,7 @@ class Estimated(Reader):
                                  "actuators' bounds (the estimator clips to them)")
             u_max = jnp.broadcast_to(as_float_array(u_max), (n,))
         h = jnp.asarray(float(h_fast), q0.dtype)
-        traced = concrete(model.young) is None or concrete(q0) is None
-        if predictor == "exponential":
-            substeps = 4 if substeps is None else substeps
-        elif not traced:
-            need = cls.substeps_for(model, q0, h_fast)
-            if substeps is None:
-                substeps = need
-            elif substeps < need:
-                raise ValueError(f"Estimated.design: substeps = {substeps} RK4 steps of "
-                                 f"{float(h_fast) / substeps:g} s do not resolve the model's "
-                                 f"stiffest mode at the design point: at least {need} needed "
-                                 f"(Estimated.substeps_for)")
-        elif substeps is None:
-            raise ValueError("Estimated.design: substeps must be given for a traced model "
-                             "(the RK4 predictor's steps resolve its stiffest mode: "
-                             "Estimated.substeps_for of the stiffest member)")
+        substeps = design_substeps(model, q0, h_fast, substeps, predictor, "Estimated.design")
         if times is None:
             L, Psi = delayed_filter(model, q0, h, q_std, qd_std, acc, dist, d, iterations,
                                     substeps)
@@ -272,19 +238,14 @@ class Estimated(Reader):
         ``model`` at rest at ``q_design`` (strains, or a set point): ``ceil(|lambda_max|
         h_fast / 2.5)`` (the method's limit is 2.78). Concrete arguments only."""
         q = as_float_array(q_design(0.0)[0] if callable(q_design) else q_design)
-        qs = q[None] if q.ndim == 1 else q  # a path: its stiffest point
-        lam = max(float(stiffest_rate(model, p)) for p in qs)
-        return max(1, math.ceil(lam * float(h_fast) / 2.5))
+        return rk4_substeps(model, q, h_fast)
 
     def gain_at(self, t):
         """The filter's gain ``t`` s after its first sample: ``gain``, or along a path the
         gains of ``gain_times`` interpolated linearly (constant outside)."""
         if self.gain_times is None:
             return self.gain
-        k = self.gain_times.shape[0]
-        eye = jnp.eye(k, dtype=self.gain.dtype)
-        w = jax.vmap(lambda e: jnp.interp(t, self.gain_times, e))(eye)  # hat functions
-        return jnp.tensordot(w, self.gain, 1)
+        return interpolated_gain(self.gain, self.gain_times, t)
 
     # -- the Reader hooks
     def start(self, terms, t, q, qd, ref):

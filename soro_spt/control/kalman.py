@@ -12,16 +12,21 @@ differentiates in the model and the noise levels.
 
 from __future__ import annotations
 
+import math
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
+import numpy as np
 
-from ..arm import Arm
+from ..arm import Arm, as_float_array, concrete
 from ..terms import ModelTerms
 
 __all__ = ["filter_riccati", "kalman_gain", "exponential_step", "augmented",
-           "jacobian_at_rest", "stiffest_rate", "delayed_filter"]
+           "jacobian_at_rest", "stiffest_rate", "rk4_substeps", "design_substeps", "delayed_filter",
+           "check_path",
+           "interpolated_gain"]
 
 
 def filter_riccati(A, C, Q, R, iterations: int = 64):
@@ -120,3 +125,58 @@ def delayed_filter(model, q0, h, q_std, qd_std, acc, dist, d: int, iterations: i
     Q = Q.at[nx * (d + 1):, nx * (d + 1):].add(jnp.diag(dist**2))
     R = jnp.diag(jnp.concatenate([q_std**2, qd_std**2]))
     return kalman_gain(A, C, Q, R, iterations), Psi_sub
+
+
+def rk4_substeps(model, q, h_fast: float) -> int:
+    """The fewest RK4 steps per period ``h_fast`` that resolve the stiffest mode of
+    ``model`` at rest at ``q`` (``(6N,)``, or ``(K, 6N)``: the stiffest of the points):
+    ``ceil(|lambda_max| h_fast / 2.5)`` (the method's limit is 2.78). Concrete only."""
+    q = as_float_array(q)
+    lam = max(float(stiffest_rate(model, p)) for p in (q[None] if q.ndim == 1 else q))
+    return max(1, math.ceil(lam * float(h_fast) / 2.5))
+
+
+def check_path(q_design, t_design, n: int, who: str):
+    """The times of a gain along a path: ``q_design`` ``(K, n)``, ``K >= 2``, and
+    ``t_design`` ``(K,)``, finite and increasing (checked when concrete); ``ValueError``
+    naming ``who`` otherwise."""
+    times = None if t_design is None else as_float_array(t_design)
+    q = jnp.asarray(q_design)
+    if times is None or q.ndim != 2 or q.shape[1:] != (n,) or times.shape != (
+            q.shape[0],) or q.shape[0] < 2:
+        raise ValueError(f"{who}: a gain along a path takes q_design of shape (K, {n}), "
+                         f"K >= 2, and t_design of shape (K,), got {q.shape} and "
+                         f"{None if times is None else times.shape}")
+    tc = concrete(times)
+    if tc is not None and not (np.all(np.isfinite(tc)) and np.all(np.diff(tc) > 0)):
+        raise ValueError(f"{who}: t_design must be finite and increasing, got {tc.tolist()}")
+    return times
+
+
+def interpolated_gain(gains, times, t):
+    """``gains`` ``(K, ...)`` at the increasing ``times`` ``(K,)``, linearly interpolated
+    at ``t`` (constant outside ``[times[0], times[-1]]``)."""
+    eye = jnp.eye(times.shape[0], dtype=gains.dtype)
+    w = jax.vmap(lambda e: jnp.interp(t, times, e))(eye)  # hat functions
+    return jnp.tensordot(w, gains, 1)
+
+
+def design_substeps(model, q, h_fast: float, substeps, predictor: str, who: str) -> int:
+    """The predictor's steps per period: given, or for RK4 the fewest that resolve the
+    model's stiffest mode at ``q`` (:func:`rk4_substeps`; a given count below it is an
+    error, a traced model needs it given), for the exponential predictor 4."""
+    if predictor == "exponential":
+        return 4 if substeps is None else substeps
+    if concrete(model.young) is None or concrete(q) is None:
+        if substeps is None:
+            raise ValueError(f"{who}: substeps must be given for a traced model (the RK4 "
+                             f"predictor's steps resolve its stiffest mode: "
+                             f"Estimated.substeps_for of the stiffest member)")
+        return substeps
+    need = rk4_substeps(model, q, h_fast)
+    if substeps is not None and substeps < need:
+        raise ValueError(f"{who}: substeps = {substeps} RK4 steps of "
+                         f"{float(h_fast) / substeps:g} s do not resolve the model's stiffest "
+                         f"mode at the design point: at least {need} needed "
+                         f"(Estimated.substeps_for)")
+    return need if substeps is None else substeps
