@@ -42,7 +42,6 @@ NAME = "tendon_arm"
 ACTUATORS = ("tendons", "chambers")
 CONTROLLERS = ("lqr", "pid", "energy", "spt", "pd", "robust")
 FULL_FORCE = ("spt", "pd", "robust")
-TIP_LIMIT = 1e-3
 #: soro_spt.analysis.ACTUATED_PARAMETERS, spelled here so that checking the arguments
 #: imports no JAX (tests/test_cli.py checks that they agree).
 MODEL_KEYS = ("young", "viscosity", "density", "tip_force", "offset_scale")
@@ -77,10 +76,8 @@ def build_parser():
     ap.add_argument("--rho", type=cli.positive, default=0.01,
                     help="lqr: the weight of the efforts in its cost (default %(default)s)")
     digital.add_digital(ap, u_max=False)  # the actuators bound the efforts
-    ap.add_argument("--estimate", action="store_true",
-                    help="every law behind a state estimate (soro_spt.control.Estimated: a "
-                         "Kalman filter on the controller's model at each target, for the "
-                         "--noise levels, predicting the --delay away); needs --noise")
+    ap.add_argument("--estimate", action="store_true", help="every law behind its state "
+                    "estimate (soro_spt.analysis.estimated_controllers); needs --noise")
     ap.add_argument("--box", action="store_true", help="every member of the model-error box")
     ap.add_argument("--model", action="append", default=[], metavar="KEY=VALUE",
                     help="one model error (young, viscosity, density, tip_force, offset_scale)")
@@ -150,6 +147,7 @@ def run(args):
 
     import soro_spt
     from soro_spt.analysis import actuated as A
+    from soro_spt.analysis import estimated_controllers
 
     rows, figures = [], []
     loop_kw = digital.digital_kwargs(args)
@@ -169,7 +167,7 @@ def run(args):
                 rho=args.rho, defaults=dict(kp=config["kp"], kd=config["kd"]), model=model,
                 model_actuation=model_act)
             if args.estimate:
-                controllers = A.estimated_controllers(
+                controllers = estimated_controllers(
                     controllers, targets, arm if model is None else model, h_fast=args.h_fast,
                     q_std=args.noise[0], qd_std=args.noise[1], delay=args.delay)
             for cname, ctrl in controllers.items():
@@ -186,11 +184,11 @@ def run(args):
                                      errors=errors, wall_time=wall,
                                      **records.clean({key: v[k] for key, v in out.items()})))
                 _write(args, rows)
-                ok = [r for r in rows[-len(names):] if _reached(r)]
+                ok = [r for r in rows[-len(names):] if A.target_reached(r)]
                 worst = max((r["tip_error"] if r["tip_error"] is not None else np.inf)
                             for r in rows[-len(names):])
                 print(f"  {cname:>7} {member:>24}: {len(ok)}/{len(names)} reached "
-                      f"(tip <= {TIP_LIMIT * 1e3:g} mm, settled), worst tip error "
+                      f"(tip <= {A.TIP_LIMIT * 1e3:g} mm, settled), worst tip error "
                       f"{cli.fmt(worst)} m, min effort {cli.fmt(float(np.min(out['min_effort'])))}"
                       f", saturated {cli.fmt(float(np.max(out['saturated_fraction'])))} "
                       f"({wall:.0f} s)")
@@ -221,11 +219,6 @@ def _write(args, rows):
             rho=args.rho, estimate=args.estimate, **digital.digital_config(args)),
         rows=rows, units=dict(tip_error="m", peak_effort="N or Pa", min_effort="N or Pa",
                               peak_clip="N or Pa", saturated_fraction="1 (share of samples)"))
-
-
-def _reached(row):
-    return (row["status"] == 0 and row["tip_error"] is not None
-            and row["tip_error"] <= TIP_LIMIT and row["settling_time"] is not None)
 
 
 def _figures(args, arm, act, n, cname, names, targets, qs, us):

@@ -126,3 +126,14 @@ def test_run_snapshots_draws_a_run_from_its_samples(tmp_path):
     path = plotting.run_snapshots(arm, 0.5 * np.arange(4), qs, str(tmp_path / "s.png"),
                                   reference=ss.SetPoint(qs[-1]), title="run")
     assert (tmp_path / "s.png").stat().st_size > 1000 and path.endswith("s.png")
+
+
+def test_a_target_is_reached_only_settled_with_its_tip_close():
+    from soro_spt.analysis import TIP_LIMIT, target_reached
+
+    row = dict(status=0, tip_error=0.5 * TIP_LIMIT, settling_time=3.0)
+    assert target_reached(row)
+    for bad in (dict(status=1), dict(tip_error=2 * TIP_LIMIT), dict(tip_error=None),
+                dict(settling_time=None)):
+        assert not target_reached(dict(row, **bad))
+    assert target_reached(dict(row, tip_error=2 * TIP_LIMIT), tip_limit=3 * TIP_LIMIT)

@@ -12,9 +12,11 @@ from .estimates import estimated_controllers
 from .actuated import (
     ACTUATED_BOX,
     ACTUATED_PARAMETERS,
+    TIP_LIMIT,
     TIP_REACHED,
     actuated_batch,
     actuated_controllers,
+    target_reached,
     actuated_metrics,
     actuated_model,
     actuated_targets,
@@ -71,9 +73,11 @@ from .noise_delay import (
 __all__ = [
     "ACTUATED_BOX",
     "ACTUATED_PARAMETERS",
+    "TIP_LIMIT",
     "TIP_REACHED",
     "actuated_batch",
     "actuated_controllers",
+    "target_reached",
     "estimated_controllers",
     "actuated_metrics",
     "actuated_model",

@@ -33,7 +33,7 @@ from .model_error import ERROR_PARAMETERS, model_arm
 __all__ = ["ACTUATED_BOX", "ACTUATED_PARAMETERS", "TIP_REACHED", "scaled_offsets",
            "random_efforts", "reachable_targets", "tip_targets", "actuated_targets",
            "workspace_tips", "actuated_metrics", "actuated_batch", "actuated_model",
-           "actuator_controllers", "actuated_controllers"]
+           "actuator_controllers", "actuated_controllers", "TIP_LIMIT", "target_reached"]
 
 #: The model-error box of the actuated experiments (half-widths, relative): the arm's
 #: parameters as :data:`~soro_spt.analysis.ERROR_PARAMETERS`, and the actuators' offsets.
@@ -41,6 +41,15 @@ ACTUATED_BOX = dict(young=0.2, viscosity=0.2, density=0.1, tip_force=0.1, offset
 ACTUATED_PARAMETERS = ERROR_PARAMETERS + ("offset_scale",)
 #: A tip counts as reached by inverse statics when its equilibrium's tip is this close (m).
 TIP_REACHED = 1e-6
+#: A run reaches its target with status 0, settled, and its tip this close at the end (m).
+TIP_LIMIT = 1e-3
+
+
+def target_reached(row, tip_limit: float = TIP_LIMIT) -> bool:
+    """Whether a run's row (:func:`actuated_batch`'s numbers of one target, as Python
+    values) reached its target: status 0, settled, tip error <= ``tip_limit`` m."""
+    return (row["status"] == 0 and row["tip_error"] is not None
+            and row["tip_error"] <= tip_limit and row["settling_time"] is not None)
 
 
 def scaled_offsets(actuation: Actuation, scale) -> Actuation:
