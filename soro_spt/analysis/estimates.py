@@ -24,8 +24,9 @@ def estimated_controllers(controllers: dict, targets, model, *, h_fast: float, q
     """
     targets = [jnp.asarray(q) for q in targets]
     if "substeps" not in design:
-        design = dict(design, substeps=max(Estimated.substeps_for(model, q, h_fast)
-                                           for q in targets))
+        # the stiffest of the targets (substeps_for takes them as points of a path)
+        design = dict(design, substeps=Estimated.substeps_for(model, jnp.stack(targets),
+                                                              h_fast))
     kw = dict(h_fast=h_fast, q_std=q_std, qd_std=qd_std, delay=delay, **design)
 
     def wrap(ctrl, q_t):

@@ -235,27 +235,19 @@ def noise_delay_box(loop: NoiseDelayLoop, box, groups=("nominal", "singles", "co
     """
     members = box_members(box, groups)
     pieces = loop.arm.num_pieces
-    if not estimated:
-        if predict:
-            raise ValueError("noise_delay_box: predict is the estimated loop's floor; the raw "
-                             "regulator (estimated=False) has none here")
-
-        def raw(errors):
-            out = model_error_run(loop.arm, loop.reference, pieces, errors, loop.regulator,
-                                  t1=loop.t1, floor=loop.floor, noise=loop.noise(),
-                                  delay=loop.delay, **loop.settings)
-            return {k: out[k] for k in _BOX_KEYS}
-
-        t0 = time.perf_counter()
-        rows = run_members(raw, members, progress=progress)
-        return [dict(r, substeps=None, floor=loop.floor) for r in rows], time.perf_counter() - t0
-    # The stiffest member's modes at the set point, or along the path the gain follows.
-    path = loop.path_design(loop.regulator(model_arm(pieces, {})),
-                            loop.estimator.get("path_points", 0)).get("q_design")
-    substeps = max(Estimated.substeps_for(model_arm(pieces, e),
-                                          loop.reference if path is None else path, loop.h_fast)
-                   for _, e in members)
-    floor = loop.floor
+    if not estimated and predict:
+        raise ValueError("noise_delay_box: predict is the estimated loop's floor; the raw "
+                         "regulator (estimated=False) has none here")
+    substeps, floor = None, loop.floor
+    if estimated:
+        # The stiffest member's modes at the set point, or along the path the gain follows.
+        path = loop.path_design(loop.regulator(model_arm(pieces, {})),
+                                loop.estimator.get("path_points", 0)).get("q_design")
+        substeps = max(Estimated.substeps_for(model_arm(pieces, e),
+                                              loop.reference if path is None else path,
+                                              loop.h_fast)
+                       for _, e in members)
+    law = (lambda m: loop.estimated(m, substeps)) if estimated else loop.regulator
     if predict:
         exact = model_arm(pieces, {})
         t0 = time.perf_counter()
@@ -265,9 +257,9 @@ def noise_delay_box(loop: NoiseDelayLoop, box, groups=("nominal", "singles", "co
             predicted(fl, time.perf_counter() - t0)
 
     def member(errors):
-        out = model_error_run(loop.arm, loop.reference, pieces, errors,
-                              lambda m: loop.estimated(m, substeps), t1=loop.t1, floor=floor,
-                              noise=loop.noise(), delay=loop.delay, **loop.settings)
+        out = model_error_run(loop.arm, loop.reference, pieces, errors, law, t1=loop.t1,
+                              floor=floor, noise=loop.noise(), delay=loop.delay,
+                              **loop.settings)
         return {k: out[k] for k in _BOX_KEYS}
 
     t0 = time.perf_counter()
