@@ -217,7 +217,8 @@ def _main(argv):
     config = dict(experiment=a.experiment, what=a.what, member=member, noise=list(a.noise),
                   noise_seed=a.noise_seed, delay=a.delay, t1=a.t1, ramp=a.ramp, gains=a.gains,
                   estimator=None if a.raw else estimator, raw=a.raw, solver=SOLVER,
-                  band=records.SETTLING_BAND, floor=a.floor, floor_factor=records.SETTLING_FLOOR_FACTOR,
+                  band=records.SETTLING_BAND, floor=a.floor,
+                  floor_factor=records.SETTLING_FLOOR_FACTOR,
                   min_dwell=records.SETTLING_MIN_DWELL)
     records.write_json(a.json, experiment=NAME, command=records.command_line(
         f"experiments.{NAME}", argv), config=config, rows=rows)

@@ -24,9 +24,8 @@ from ..arm import Arm, as_float_array, concrete
 from ..terms import ModelTerms
 
 __all__ = ["filter_riccati", "kalman_gain", "exponential_step", "augmented",
-           "jacobian_at_rest", "stiffest_rate", "rk4_substeps", "design_substeps", "delayed_filter",
-           "check_path",
-           "interpolated_gain"]
+           "jacobian_at_rest", "stiffest_rate", "rk4_substeps", "design_substeps",
+           "delayed_filter", "check_path", "interpolated_gain"]
 
 
 def filter_riccati(A, C, Q, R, iterations: int = 64):
